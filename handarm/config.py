@@ -1,0 +1,208 @@
+"""The one configuration schema (TOML) shared by sim, emulator and launch.
+
+The schema is a tree of frozen dataclasses; their defaults are the defaults. A file sets any
+subset; `--set section.key=value` overrides (the value is read as a TOML value, so
+`--set solver.e_max=0.003`, `--set scenarios.planar_line.direction=[1.0, 0.0]`; a bare word is
+taken as a string: `--set solver.behaviour=arm-only`). Unknown keys, wrong types and values
+that a section rejects are errors that name the key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+import types
+import typing
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from handarm.kinematics.contact import Plane
+from handarm.kinematics.solver import SolverParams
+
+
+class ConfigError(ValueError):
+    """A configuration file, key or value is wrong; the message names it."""
+
+
+def _require(condition: bool, message: str) -> None:
+    if not condition:
+        raise ValueError(message)
+
+
+def _check_segment(length: float, duration: float, hold: float,
+                   direction: tuple[float, ...]) -> None:
+    _require(length > 0, f"length_m must be > 0, got {length}")
+    _require(duration > 0, f"duration_s must be > 0, got {duration}")
+    _require(hold >= 0, f"hold_s must be >= 0, got {hold}")
+    _require(any(d != 0 for d in direction), "direction must be a non-zero vector")
+
+
+@dataclass(frozen=True)
+class World:
+    plane: Plane = field(default_factory=Plane)
+
+
+@dataclass(frozen=True)
+class PlanarLine:
+    """Figs. 6-8: a straight segment with a quintic time law, then a hold."""
+
+    length_m: float = 0.25
+    duration_s: float = 4.0
+    hold_s: float = 1.0
+    direction: tuple[float, float] = (0.0, 1.0)  # (x, y), normalised
+
+    def __post_init__(self) -> None:
+        _check_segment(self.length_m, self.duration_s, self.hold_s, self.direction)
+
+
+@dataclass(frozen=True)
+class PlanarForce:
+    """Figs. 9-10: no motion specified, a force along -x against the surface."""
+
+    force_N: float = 10.0
+    duration_s: float = 8.0
+
+    def __post_init__(self) -> None:
+        _require(self.force_N > 0, f"force_N must be > 0, got {self.force_N}")
+        _require(self.duration_s > 1.0, f"duration_s must be > 1 (the force error is averaged "
+                 f"over the last second), got {self.duration_s}")
+
+
+@dataclass(frozen=True)
+class PumaFingerLine:
+    """Figs. 11-13: Puma + one finger, a straight segment of the fingertip."""
+
+    length_m: float = 0.15
+    duration_s: float = 5.0
+    hold_s: float = 1.0
+    direction: tuple[float, float, float] = (0.0, 1.0, 0.0)
+
+    def __post_init__(self) -> None:
+        _check_segment(self.length_m, self.duration_s, self.hold_s, self.direction)
+
+
+@dataclass(frozen=True)
+class HandObject:
+    """Sec. 4.6: the whole hand holding an object."""
+
+    duration_s: float = 2.0
+    hold_s: float = 1.0
+    hand_displacement_m: tuple[float, float, float] = (0.0, 0.0, 0.01)  # case1
+    arm_displacement_m: tuple[float, float, float] = (0.05, 0.0, 0.03)  # case2
+    distance_change_m: tuple[float, float, float] = (0.005, 0.0, 0.0)  # case3: d12, d23, d31
+
+    def __post_init__(self) -> None:
+        _require(self.duration_s > 0, f"duration_s must be > 0, got {self.duration_s}")
+        _require(self.hold_s >= 0, f"hold_s must be >= 0, got {self.hold_s}")
+
+
+@dataclass(frozen=True)
+class Scenarios:
+    planar_line: PlanarLine = field(default_factory=PlanarLine)
+    planar_force: PlanarForce = field(default_factory=PlanarForce)
+    puma_finger_line: PumaFingerLine = field(default_factory=PumaFingerLine)
+    hand_object: HandObject = field(default_factory=HandObject)
+
+
+@dataclass(frozen=True)
+class Config:
+    solver: SolverParams = field(default_factory=SolverParams)
+    world: World = field(default_factory=World)
+    scenarios: Scenarios = field(default_factory=Scenarios)
+
+
+def _check(value: Any, hint: Any, key: str) -> Any:
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        for option in typing.get_args(hint):
+            try:
+                return _check(value, option, key)
+            except ConfigError:
+                continue
+        raise ConfigError(f"{key}: expected {_describe(hint)}, got {value!r}")
+    if hint is type(None):
+        if value is not None:
+            raise ConfigError(f"{key}: expected nothing")
+        return None
+    if dataclasses.is_dataclass(hint):
+        if not isinstance(value, dict):
+            raise ConfigError(f"{key}: expected a table, got {value!r}")
+        return _build(hint, value, key)
+    if origin is tuple:
+        args = typing.get_args(hint)
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"{key}: expected {_describe(hint)}, got {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            items = [args[0]] * len(value)
+        else:
+            items = list(args)
+            if len(items) != len(value):
+                raise ConfigError(f"{key}: expected {len(items)} values, got {len(value)}")
+        return tuple(_check(v, h, f"{key}[{i}]") for i, (v, h) in enumerate(zip(value, items,
+                                                                                   strict=True)))
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{key}: expected a number, got {value!r}")
+        return float(value)
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{key}: expected an integer, got {value!r}")
+        return value
+    if hint in (bool, str):
+        if not isinstance(value, hint):
+            raise ConfigError(f"{key}: expected {hint.__name__}, got {value!r}")
+        return value
+    raise ConfigError(f"{key}: unsupported schema type {hint!r}")
+
+
+def _describe(hint: Any) -> str:
+    return getattr(hint, "__name__", None) or str(hint).replace("typing.", "")
+
+
+def _build(cls: type, table: dict[str, Any], path: str) -> Any:
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls) if f.init]
+    for key in table:
+        if key not in names:
+            raise ConfigError(f"{path}.{key}: unknown key (known in [{path}]: "
+                              f"{', '.join(names)})".replace("[.", "["))
+    values = {k: _check(v, hints[k], f"{path}.{k}".lstrip(".")) for k, v in table.items()}
+    try:
+        return dataclasses.replace(cls(), **values)
+    except (ValueError, TypeError) as exc:
+        raise ConfigError(f"[{path.lstrip('.')}] {exc}") from None
+
+
+def _parse_override(text: str) -> tuple[list[str], Any]:
+    key, sep, raw = text.partition("=")
+    key = key.strip()
+    if not sep or not key or any(not part for part in key.split(".")):
+        raise ConfigError(f"--set {text!r}: expected section.key=value")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return key.split("."), value
+
+
+def load(path: Path | None = None, overrides: Sequence[str] = ()) -> Config:
+    """The configuration from a TOML file (or the defaults) with --set overrides applied."""
+    table: dict[str, Any] = {}
+    if path is not None:
+        try:
+            table = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise ConfigError(f"config file {path} not found") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"config file {path}: {exc}") from None
+    for text in overrides:
+        keys, value = _parse_override(text)
+        node = table
+        for part in keys[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise ConfigError(f"--set {text!r}: {part} is not a table")
+        node[keys[-1]] = value
+    return _build(Config, table, "")

@@ -1,0 +1,83 @@
+"""`handarm sim SCENARIO` and `handarm demo` (the in-process simulations)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from handarm import config
+from handarm.console import ProgressLine, table
+
+from .experiment import run_scenario
+from .scenarios import SCENARIOS
+
+
+def default_out(name: str) -> Path:
+    return Path("runs") / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}"
+
+
+def add_config_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", type=Path, metavar="FILE", help="TOML configuration file")
+    parser.add_argument("--set", dest="overrides", action="append", default=[],
+                        metavar="KEY=VALUE", help="override one configuration key (repeatable)")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("sim", help="run one of the report's simulations in process",
+                       description="Run one of the report's simulations in process: "
+                                   + ", ".join(f"{n} ({s.figure})" for n, s in
+                                               SCENARIOS.items()))
+    p.add_argument("scenario", choices=list(SCENARIOS), metavar="SCENARIO",
+                   help="one of: " + ", ".join(SCENARIOS))
+    p.add_argument("--out", type=Path, metavar="DIR",
+                   help="output directory (default: runs/SCENARIO-TIME)")
+    p.add_argument("--json", action="store_true", help="print the metrics as JSON on stdout")
+    add_config_options(p)
+    p.set_defaults(func=cmd_sim)
+
+    d = sub.add_parser("demo", help="the main job: every simulation, a summary and the plots")
+    d.add_argument("--out", type=Path, metavar="DIR", help="output directory (default: runs/)")
+    add_config_options(d)
+    d.set_defaults(func=cmd_demo)
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    cfg = config.load(args.config, args.overrides)
+    out = args.out or default_out(args.scenario)
+    progress = ProgressLine()
+    metrics = run_scenario(args.scenario, cfg, out, progress.update)
+    if args.json:
+        print(json.dumps(metrics, indent=2))
+    else:
+        print(summary([metrics]))
+        print(f"wrote {out}/ ({', '.join(metrics['files'])})")
+    return 0
+
+
+def summary(all_metrics: list[dict]) -> str:
+    rows = []
+    for metrics in all_metrics:
+        for run, m in metrics["runs"].items():
+            force = m.get("final_force_error_N")
+            dist = m.get("final_distance_error_m")
+            rows.append([
+                metrics["scenario"], run, m["behaviour"], 1e3 * m["max_tracking_error_m"],
+                m["arm_start_time_s"], max((abs(v) for v in m["finger_final_offset_rad"]),
+                                           default=None),
+                m["chatter_fraction"], None if force is None else force,
+                None if dist is None else 1e3 * max(dist)])
+    return table(["scenario", "run", "behaviour", "max err mm", "arm start s",
+                  "finger offset rad", "chatter", "force err N", "dist err mm"], rows)
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    cfg = config.load(args.config, args.overrides)
+    root = args.out or default_out("demo")
+    progress = ProgressLine()
+    results = [run_scenario(name, cfg, root / name, progress.update) for name in SCENARIOS]
+    print(summary(results))
+    print(f"figures, CSV and metrics.json under {root}/", file=sys.stdout)
+    return 0

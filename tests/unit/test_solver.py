@@ -1,0 +1,207 @@
+"""The solver step: lambda modes, velocity scaling, behaviours, latch, stuck, singularities."""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from handarm.kinematics import gains, models, solver
+from handarm.kinematics.models.base import Model, TaskKind, TaskLayout
+from handarm.kinematics.models.builder import JointTable, TreeBuilder
+from handarm.kinematics.solver import Reference, SolverParams
+
+FREE = SolverParams(velocity_limits=False)
+
+
+def one_step(model: Model, q: np.ndarray, x_d: np.ndarray, params: SolverParams,
+             state: solver.SolverState | None = None, **ref):
+    state = state or solver.initial_state(model)
+    return solver.step(model, state, q, Reference(x=x_d, **ref), None, params)
+
+
+def offset_target(model: Model, q: np.ndarray, delta: float = 1e-3) -> np.ndarray:
+    x = model.task(q)
+    x[list(model.layout.position)] += delta
+    return x
+
+
+def test_fixed_lambda_is_eq_9() -> None:
+    m = models.get("puma-finger")
+    q, x_d = m.q0, offset_target(m, m.q0)
+    params = replace(FREE, lambda_mode="fixed", lam=20.0, behaviour="basic")
+    qdot, _, diag = one_step(m, q, x_d, params)
+    J = m.task_jacobian(q)
+    assert np.max(np.abs(qdot - 20.0 * J.T @ (x_d - m.task(q)))) < 1e-12
+    assert diag.lam == 20.0
+
+
+def test_feedforward_is_eq_8() -> None:
+    m = models.get("planar4")
+    q, x_d = m.q0, offset_target(m, m.q0)
+    xdot = np.array([0.05, -0.02])
+    params = replace(FREE, lambda_mode="feedforward", lam=10.0, behaviour="basic")
+    qdot, _, diag = one_step(m, q, x_d, params, xdot=xdot)
+    J, e = m.task_jacobian(q), x_d - m.task(q)
+    g = J.T @ e
+    expected = (10.0 + (e @ xdot) / (g @ g + params.ff_eps)) * g
+    assert np.max(np.abs(qdot - expected)) < 1e-9
+    assert diag.lam > 10.0  # the feed-forward acts (e and xdot aligned here)
+
+
+def test_adaptive_lambda_is_the_capped_line_search_and_decreases_V() -> None:
+    m = models.get("puma-finger")
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        q = rng.uniform(m.threshold[0], m.threshold[1])
+        x_d = m.task(q) + rng.normal(size=m.m) * 2e-3
+        params = replace(FREE, behaviour="basic")
+        qdot, _, diag = one_step(m, q, x_d, params)
+        J, e = m.task_jacobian(q), x_d - m.task(q)
+        g = J.T @ e
+        line_search = (g @ g) / (params.dt * (J @ g) @ (J @ g))  # eq. 11, S = I
+        cap = 1.0 / (params.dt * np.linalg.eigvalsh(J @ J.T)[-1])
+        assert diag.lam == pytest.approx(min(line_search, cap), rel=1e-9)
+        e_next = x_d - m.task(q + params.dt * qdot)
+        assert e_next @ e_next < e @ e
+
+
+def test_velocity_limits_scale_the_whole_step() -> None:
+    m = models.get("puma-finger")
+    x_d = offset_target(m, m.q0, 0.05)  # far: a huge step
+    free, _, _ = one_step(m, m.q0, x_d, replace(FREE, behaviour="basic"))
+    limited, _, diag = one_step(m, m.q0, x_d, SolverParams(behaviour="basic"))
+    assert np.max(np.abs(free) / m.qdot_max) > 1.0
+    assert np.max(np.abs(limited) / m.qdot_max) == pytest.approx(1.0, rel=1e-12)
+    assert diag.velocity_scale < 1.0
+    cosine = limited @ free / np.linalg.norm(limited) / np.linalg.norm(free)
+    assert cosine == pytest.approx(1.0, abs=1e-12)  # direction kept
+
+
+@pytest.mark.parametrize(("behaviour", "still"), [("finger-only", "arm"), ("arm-only", "finger")])
+def test_named_behaviours_block_their_part_and_keep_the_task_velocity(behaviour: str,
+                                                                      still: str) -> None:
+    m = models.get("puma-finger")
+    q, x_d = m.q0, offset_target(m, m.q0)
+    basic, _, _ = one_step(m, q, x_d, replace(FREE, behaviour="basic"))
+    qdot, _, diag = one_step(m, q, x_d, replace(FREE, behaviour=behaviour))
+    J = m.task_jacobian(q)
+    assert not diag.damped
+    assert np.max(np.abs(J @ qdot - J @ basic)) < 1e-9
+    assert np.max(np.abs(qdot[getattr(m, still)])) < 1e-12
+    moving = m.finger if still == "arm" else m.arm
+    assert np.linalg.norm(qdot[moving]) > 0.5 * np.linalg.norm(basic[moving])
+
+
+def test_user_supplied_gain_policy_is_called() -> None:
+    calls: list[float] = []
+
+    def half(inputs: gains.GainInputs, state: gains.LatchState):
+        calls.append(inputs.e_norm)
+        return (0.5, 0.5, 0.0), state
+
+    m = models.get("planar4")
+    _, _, diag = one_step(m, m.q0, offset_target(m, m.q0), replace(FREE, behaviour=half))
+    assert calls and diag.alpha == (0.5, 0.5, 0.0)
+
+
+def gain_inputs(q_finger: np.ndarray, e_norm: float = 0.0) -> gains.GainInputs:
+    return gains.GainInputs(q_finger=np.asarray(q_finger, float),
+                            threshold=np.array([[-1.0], [1.0]]), qlim=np.array([[-2.0], [2.0]]),
+                            e_norm=e_norm, e_max=2e-3, mu=1.0, nu=500.0, beta=1.0, gamma=1.0,
+                            handover_time_s=0.15, dt=1e-3)
+
+
+def test_eq20_value_and_its_growth_towards_the_limit() -> None:
+    assert gains.eq20(gain_inputs([0.5])) == (True, 1.0)
+    holds, value = gains.eq20(gain_inputs([1.5]))  # dq = 0.5 / 0.5 = 1
+    assert not holds and value == pytest.approx(np.exp(-1.0))
+    assert gains.eq20(gain_inputs([2.0]))[1] == 0.0  # at the limit dq is infinite
+    holds, value = gains.eq20(gain_inputs([0.0], e_norm=3e-3))  # de = 1 mm, nu = 500
+    assert not holds and value == pytest.approx(np.exp(-0.5))
+
+
+def test_latch_trips_never_rises_and_releases_on_a_new_segment() -> None:
+    state = gains.LatchState()
+    alphas, state = gains.finger_first(gain_inputs([0.9]), state)
+    assert alphas == (1.0, 0.0, 0.0) and not state.latched
+    history = []
+    for q in [1.05, 1.2, 1.1, 0.9, 0.5, 0.0, 0.0]:  # out of the box, then back inside
+        alphas, state = gains.finger_first(gain_inputs([q]), state)
+        history.append(alphas[0])
+        assert alphas[1] == pytest.approx(1.0 - alphas[0])
+        assert alphas[2] == pytest.approx(1.0 - alphas[0])
+    assert state.latched
+    assert all(b <= a for a, b in itertools.pairwise(history))
+    assert history[-1] < history[0] < 1.0
+    # A new reference segment releases the latch (through the solver step).
+    m = models.get("planar4")
+    latched = solver.SolverState(latch=gains.LatchState(True, 0.2), segment=0,
+                                 force_integral=np.zeros(m.m))
+    x_d = m.task(m.q0)
+    _, same, _ = solver.step(m, latched, m.q0, Reference(x=x_d, segment=0), None, FREE)
+    _, new, diag = solver.step(m, latched, m.q0, Reference(x=x_d, segment=1), None, FREE)
+    assert same.latch.latched and not new.latch.latched and diag.alpha == (1.0, 0.0, 0.0)
+
+
+def stretched_two_link() -> Model:
+    """A planar 2R arm (models are data): stretched, it is singular."""
+    b = TreeBuilder()
+    arm = b.chain(JointTable(names=("a", "b"), dh=((0, 1.0, 0, 0), (0, 1.0, 0, 0)),
+                             qlim=((-3, 3), (-3, 3)), qdot_max=(2.0, 2.0), q0=(0.0, 0.0)))
+    b.tip(int(arm[-1]))
+    return Model(name="2r", description="test", **b.arrays(), arm=arm, finger=arm[:0],
+                 fingers=(), kind=TaskKind.POINT, layout=TaskLayout(position=(0, 1)),
+                 task_names=("x", "y"))
+
+
+def test_stuck_condition_is_detected_and_left() -> None:
+    m = stretched_two_link()
+    q = np.zeros(2)
+    x_d = np.array([1.5, 0.0])  # along the stretched arm: K_E e in Null(J^T)
+    state = solver.initial_state(m)
+    params = SolverParams(behaviour="basic")
+    stuck_steps = 0
+    for _ in range(3000):
+        qdot, state, diag = solver.step(m, state, q, Reference(x=x_d), None, params)
+        stuck_steps += diag.stuck
+        q = q + params.dt * qdot
+    assert stuck_steps >= 1
+    assert not diag.stuck
+    assert np.linalg.norm(x_d - m.task(q)) < 1e-4
+
+
+def test_near_singular_finger_is_damped_and_reported_never_nan() -> None:
+    m = models.get("puma-finger")
+    q = m.q0.copy()
+    f = m.finger
+    q[f] = [0.0, 0.0, m.qlim[0, f[2]]]  # nearly straight finger
+    J = m.task_jacobian(q)
+    assert np.linalg.svd(J[:, f], compute_uv=False)[-1] < 5e-3
+    qdot, _, diag = one_step(m, q, offset_target(m, q), SolverParams(behaviour="finger-only"))
+    assert diag.damped
+    assert np.all(np.isfinite(qdot))
+    m2 = stretched_two_link()
+    qdot, _, diag = one_step(m2, np.zeros(2), np.array([2.0, 0.5]), SolverParams())
+    assert np.all(np.isfinite(qdot))
+
+
+def test_non_finite_inputs_are_refused() -> None:
+    m = models.get("planar4")
+    with pytest.raises(ValueError, match="non-finite"):
+        one_step(m, np.array([np.nan, 0, 0, 0.5]), m.task(m.q0), FREE)
+    with pytest.raises(ValueError, match="non-finite"):
+        one_step(m, m.q0, np.array([np.inf, 0.0]), FREE)
+
+
+def test_joint_limits_are_never_crossed() -> None:
+    m = models.get("planar4")
+    q = m.q0.copy()
+    q[3] = m.qlim[0, 3] + 1e-4
+    x_d = m.task(q) + np.array([0.3, 0.0])
+    params = SolverParams(behaviour="finger-only")
+    qdot, _, _ = one_step(m, q, x_d, params)
+    q_next = q + params.dt * qdot
+    assert np.all(q_next >= m.qlim[0] - 1e-15) and np.all(q_next <= m.qlim[1] + 1e-15)
