@@ -16,6 +16,14 @@ ARM_STYLE = {"linestyle": "-", "linewidth": 1.6}
 FINGER_STYLE = {"linestyle": "--", "linewidth": 1.6}
 
 
+def _save(fig: plt.Figure, title: str, path: Path) -> Path:
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def _mark_latch(ax: plt.Axes, log: RunLog) -> None:
     if np.any(log.flags["latched"]):
         t = log.t[np.argmax(log.flags["latched"])]
@@ -48,11 +56,7 @@ def joints(log: RunLog, title: str, path: Path) -> Path:
     ax.set_xlabel("time (s)")
     ax.legend(fontsize=7, loc="best")
     ax.grid(alpha=0.3)
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, title, path)
 
 
 def task(logs: list[RunLog], title: str, path: Path) -> Path:
@@ -78,11 +82,7 @@ def task(logs: list[RunLog], title: str, path: Path) -> Path:
     ax_err.set_ylabel("|x_d - f(q)| (mm)")
     ax_err.legend(fontsize=8)
     ax_err.grid(alpha=0.3)
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, title, path)
 
 
 def _path_axes(x: np.ndarray) -> tuple[int, int]:
@@ -114,11 +114,7 @@ def force(logs: list[RunLog], title: str, path: Path) -> Path:
     for ax in (ax_f, ax_x):
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3)
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, title, path)
 
 
 def grasp(log: RunLog, title: str, path: Path) -> Path:
@@ -147,8 +143,4 @@ def grasp(log: RunLog, title: str, path: Path) -> Path:
     axes[2].set_xlabel("time (s)")
     for ax in axes:
         ax.grid(alpha=0.3)
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, title, path)

@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 import pytest
+from rotation_reference import log, rodrigues, skew
 
 from handarm.kinematics import models
 from handarm.kinematics.models import salisbury
@@ -42,33 +43,6 @@ QN = np.array([0.0, math.pi / 4, -math.pi, 0.0, math.pi / 4, 0.0])
 
 
 # ---------------------------------------------------------------- independent numpy helpers
-
-
-def _skew(v: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
-def _rodrigues(w: np.ndarray) -> np.ndarray:
-    """exp([w]x) = I + sin(t)/t K + (1 - cos t)/t^2 K^2, series for tiny t."""
-    w = np.asarray(w, dtype=float)
-    t = float(np.linalg.norm(w))
-    K = _skew(w)
-    if t < 1e-6:
-        a, b = 1.0 - t * t / 6.0, 0.5 - t * t / 24.0
-    else:
-        a, b = math.sin(t) / t, (1.0 - math.cos(t)) / (t * t)
-    return np.eye(3) + a * K + b * (K @ K)
-
-
-def _log(R: np.ndarray) -> np.ndarray:
-    """Rotation vector of R with the angle from atan2 (accurate at every angle but pi)."""
-    s = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    sn = float(np.linalg.norm(s))
-    c = 0.5 * (float(np.trace(R)) - 1.0)
-    angle = math.atan2(sn, c)
-    if sn < 1e-300:
-        return np.zeros(3)
-    return s * (angle / sn)
 
 
 def _random_configs(m: Model, count: int, seed: int) -> np.ndarray:
@@ -135,7 +109,7 @@ def _true_rotation(m: Model, q: np.ndarray) -> np.ndarray:
 
 def _task_rotation(m: Model, q: np.ndarray) -> np.ndarray:
     o = list(m.layout.orientation)
-    return _rodrigues(m.task(q)[o])
+    return rodrigues(m.task(q)[o])
 
 
 def _fd_angular(rotation: object, q: np.ndarray) -> np.ndarray:
@@ -145,7 +119,7 @@ def _fd_angular(rotation: object, q: np.ndarray) -> np.ndarray:
     for j in range(n):
         e = np.zeros(n)
         e[j] = H
-        J[:, j] = _log(rotation(q + e) @ rotation(q - e).T) / (2.0 * H)  # type: ignore[operator]
+        J[:, j] = log(rotation(q + e) @ rotation(q - e).T) / (2.0 * H)  # type: ignore[operator]
     return J
 
 
@@ -222,7 +196,7 @@ def test_task_orientation_rows_encode_the_frame(name: str, where: str) -> None:
     for q in _configs(m, where, seed=3):
         w = m.task(q)[o]
         assert np.linalg.norm(w) <= math.pi + 1e-12
-        errors.append((float(np.abs(_rodrigues(w) - _true_rotation(m, q)).max()), q))
+        errors.append((float(np.abs(rodrigues(w) - _true_rotation(m, q)).max()), q))
     err, q = _worst(errors)
     angle = float(np.linalg.norm(m.task(q)[o]))
     assert err < 1e-9, (f"{name}: max |exp(w) - R| = {err:.3e} at q = {q.tolist()} "
@@ -385,7 +359,7 @@ def test_hand_arm_arm_block_moves_the_object_rigidly() -> None:
         Jp = puma.jacob0(qa)
         r = m.task(q)[:3] - puma.fkine(qa)[:3, 3]  # flange -> object centroid
         J = m.task_jacobian(q)[:, m.arm]
-        np.testing.assert_allclose(J[0:3], Jp[:3] - _skew(r) @ Jp[3:], rtol=0, atol=1e-10)
+        np.testing.assert_allclose(J[0:3], Jp[:3] - skew(r) @ Jp[3:], rtol=0, atol=1e-10)
         np.testing.assert_allclose(J[3:6], Jp[3:], rtol=0, atol=1e-10)
 
 

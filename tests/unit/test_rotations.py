@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 import pytest
+from rotation_reference import log, rodrigues
 
 from handarm.kinematics.rotations import (
     matrix_from_rotvec,
@@ -21,30 +22,6 @@ from handarm.kinematics.rotations import (
 
 TOL = 1e-9
 SEED = 20240607
-
-
-def _skew(v: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
-def _rodrigues(w: np.ndarray) -> np.ndarray:
-    """exp([w]x) = I + sin(t)/t K + (1 - cos t)/t^2 K^2 (series for tiny t), numpy only."""
-    t = float(np.linalg.norm(w))
-    K = _skew(w)
-    if t < 1e-6:
-        a, b = 1.0 - t * t / 6.0, 0.5 - t * t / 24.0
-    else:
-        a, b = math.sin(t) / t, (1.0 - math.cos(t)) / (t * t)
-    return np.eye(3) + a * K + b * (K @ K)
-
-
-def _log(R: np.ndarray) -> np.ndarray:
-    """Rotation vector with the angle from atan2 (well conditioned at every angle below pi)."""
-    s = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    sn = float(np.linalg.norm(s))
-    if sn < 1e-300:
-        return np.zeros(3)
-    return s * (math.atan2(sn, 0.5 * (float(np.trace(R)) - 1.0)) / sn)
 
 
 def _rotvec(R: np.ndarray) -> np.ndarray:
@@ -91,7 +68,7 @@ def test_matrix_from_rotvec_is_the_rotation_about_the_axis() -> None:
             assert abs(np.linalg.det(R) - 1.0) < 1e-14
             np.testing.assert_allclose(R @ k, k, rtol=0, atol=1e-14)  # axis is fixed
             assert abs(np.trace(R) - (1.0 + 2.0 * math.cos(angle))) < 1e-14
-            np.testing.assert_allclose(R, _rodrigues(w), rtol=0, atol=1e-14)
+            np.testing.assert_allclose(R, rodrigues(w), rtol=0, atol=1e-14)
     np.testing.assert_array_equal(matrix_from_rotvec(np.zeros(3)), np.eye(3))
     np.testing.assert_array_equal(_rotvec(np.eye(3)), np.zeros(3))
 
@@ -118,7 +95,7 @@ def test_round_trip_near_zero(angle: float) -> None:
         em, ev = _check_round_trip(w)
         assert em < TOL, (angle, k, em)
         assert ev < 1e-9 * angle, (angle, k, ev / angle)
-        np.testing.assert_allclose(_rotvec(_rodrigues(w)), w, rtol=0, atol=1e-9 * angle)
+        np.testing.assert_allclose(_rotvec(rodrigues(w)), w, rtol=0, atol=1e-9 * angle)
 
 
 @pytest.mark.parametrize("offset", [1e-6, 1e-5, 9.9e-5, 1.5e-4, 3e-4, 1e-3, 1e-2],
@@ -164,10 +141,10 @@ def test_orientation_error_is_log_of_Rd_RT() -> None:
         wd = rng.uniform(0.0, math.pi) * _unit_vectors(rng, 1)[0]
         w = rng.uniform(0.0, math.pi) * _unit_vectors(rng, 1)[0]
         orientation_error(wd, w, out)
-        E = _rodrigues(wd) @ _rodrigues(w).T
-        worst_m = max(worst_m, float(np.abs(_rodrigues(out) - E).max()))
-        if math.pi - np.linalg.norm(_log(E)) > 1e-2:  # vector unique and well conditioned
-            worst_v = max(worst_v, float(np.abs(out - _log(E)).max()))
+        E = rodrigues(wd) @ rodrigues(w).T
+        worst_m = max(worst_m, float(np.abs(rodrigues(out) - E).max()))
+        if math.pi - np.linalg.norm(log(E)) > 1e-2:  # vector unique and well conditioned
+            worst_v = max(worst_v, float(np.abs(out - log(E)).max()))
         # Not the body-frame error R^T R_d (they differ unless the rotations commute).
     assert worst_m < TOL and worst_v < TOL, (worst_m, worst_v)
 
@@ -179,10 +156,10 @@ def test_orientation_error_small_world_frame_perturbation() -> None:
     for _ in range(200):
         w = rng.uniform(0.0, 3.0) * _unit_vectors(rng, 1)[0]
         d = 1e-4 * rng.standard_normal(3)
-        wd = _log(_rodrigues(d) @ _rodrigues(w))
+        wd = log(rodrigues(d) @ rodrigues(w))
         orientation_error(wd, w, out)
         np.testing.assert_allclose(out, d, rtol=0, atol=1e-11)
-        body = _log(_rodrigues(w).T @ _rodrigues(wd))
+        body = log(rodrigues(w).T @ rodrigues(wd))
         if np.linalg.norm(w) > 0.1 and np.abs(body - d).max() > 1e-8:
             assert np.abs(out - body).max() > 1e-8  # and it is not the body-frame error
         orientation_error(w, w, out)
