@@ -1,4 +1,5 @@
 """Router, launch, configurations and recorder of a multi-process deployment.
 
-Not built yet: it comes with the supervisor issue.
+router.py: the project's Zenoh router (`handarm router`). Launch, recorder and the
+configurations for one and several hosts come with the supervisor issue.
 """

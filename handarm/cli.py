@@ -11,8 +11,10 @@ import importlib
 import sys
 
 from handarm.config import ConfigError
+from handarm.protocol.session import SessionError
 
-COMMAND_MODULES = ("handarm.sim.cli", "handarm.sim.bench")
+COMMAND_MODULES = ("handarm.sim.cli", "handarm.sim.bench", "handarm.servo_emulator.cli",
+                   "handarm.deploy.router")
 
 
 def parser() -> argparse.ArgumentParser:
@@ -35,7 +37,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     try:
         return int(args.func(args))
-    except (ConfigError, ValueError, KeyError, FileNotFoundError) as exc:
+    except (ConfigError, SessionError, ValueError, KeyError, FileNotFoundError) as exc:
         message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
         print(f"handarm: error: {message}", file=sys.stderr)
         return 2

@@ -20,6 +20,8 @@ from typing import Any
 
 from handarm.kinematics.contact import Plane
 from handarm.kinematics.solver import SolverParams
+from handarm.protocol import keys
+from handarm.servo_emulator.hardware import EmulatorParams
 
 
 class ConfigError(ValueError):
@@ -107,8 +109,20 @@ class Scenarios:
 
 
 @dataclass(frozen=True)
+class Bus:
+    """Where the processes meet: the key prefix is handarm/<deployment>/."""
+
+    deployment: str = "default"
+
+    def __post_init__(self) -> None:
+        keys.prefix(self.deployment)  # validates the name
+
+
+@dataclass(frozen=True)
 class Config:
     solver: SolverParams = field(default_factory=SolverParams)
+    emulator: EmulatorParams = field(default_factory=EmulatorParams)
+    bus: Bus = field(default_factory=Bus)
     world: World = field(default_factory=World)
     scenarios: Scenarios = field(default_factory=Scenarios)
 

@@ -1,0 +1,127 @@
+"""The one table of every key of the system: who publishes, who subscribes, rate, QoS, schema.
+
+SPEC.md's key list, the router's access-control rules and the recorder's subscriptions are all
+derived from `STREAMS`. Keys live under `handarm/<deployment>/`; `{controller}` expands to each
+of `messages.CONTROLLERS`.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+from . import messages as msg
+from .schema import Schema
+
+ROLES = ("emulator", "servo_comm", "force_acq", "kinematics", "recorder", "operator",
+         "monitor", "clock")
+DEPLOYMENT = re.compile(r"^[a-z0-9][a-z0-9_-]{0,31}$")
+
+
+@dataclass(frozen=True)
+class QoS:
+    priority: str  # zenoh.Priority name
+    congestion: str  # zenoh.CongestionControl name: DROP (newest wins) or BLOCK
+    express: bool  # send at once, no batching
+    receive: str  # "ring": a subscriber keeps only the newest `depth`; "fifo": all, in order
+    depth: int
+
+
+REALTIME = QoS("REAL_TIME", "DROP", True, "ring", 1)
+REALTIME_FIFO = QoS("REAL_TIME", "DROP", True, "fifo", 64)
+REALTIME_RELIABLE = QoS("REAL_TIME", "BLOCK", True, "fifo", 1024)
+CONTROL = QoS("INTERACTIVE_HIGH", "BLOCK", True, "fifo", 64)
+BULK = QoS("DATA_LOW", "DROP", False, "fifo", 256)
+
+
+@dataclass(frozen=True)
+class Stream:
+    key: str  # below handarm/<deployment>/
+    schema: Schema | None  # None: a liveliness token
+    publisher: str
+    subscribers: tuple[str, ...]
+    rate: str
+    qos: QoS
+    doc: str
+
+    @property
+    def per_controller(self) -> bool:
+        return "{controller}" in self.key
+
+
+HW_READERS = ("servo_comm", "recorder")
+STREAMS: tuple[Stream, ...] = (
+    Stream("ctrl/{controller}/state", msg.CONTROLLER_STATE, "emulator", HW_READERS, "1 kHz",
+           REALTIME_FIFO, "joint state, every servo tick"),
+    Stream("ctrl/{controller}/setpoint", msg.SETPOINT, "servo_comm", ("emulator", "recorder"),
+           "set-point period (1 ms; 28 ms like the original)", REALTIME_FIFO,
+           "joint set-points with velocity feed-forward"),
+    Stream("ctrl/{controller}/status", msg.CONTROLLER_STATUS, "emulator",
+           (*HW_READERS, "monitor", "operator"), "10 Hz and on every change", CONTROL,
+           "state machine and counters"),
+    Stream("ctrl/{controller}/command", msg.CONTROLLER_COMMAND, "servo_comm",
+           ("emulator", "recorder"), "on event", CONTROL, "reset and emergency stop"),
+    Stream("ctrl/{controller}/alive", None, "emulator", ("servo_comm", "monitor"), "token",
+           CONTROL, "liveliness token of the controller"),
+    Stream("sensors/raw", msg.SENSOR_SAMPLE, "emulator", ("force_acq", "recorder"),
+           "sensor rate (1 kHz)", REALTIME_FIFO, "fingertip and palm force readings"),
+    Stream("truth", msg.TRUTH, "emulator", ("recorder",), "1 kHz", BULK,
+           "ground truth for tests and recordings; never read by the supervisor"),
+    Stream("clock/tick", msg.TICK, "clock", ("emulator",), "lockstep only",
+           REALTIME_RELIABLE, "advance the hardware to a tick (never dropped; on the "
+           "set-points' priority lane, so it does not overtake the set-points sent before it)"),
+    Stream("sys/state", msg.SYSTEM_STATE, "servo_comm", ("kinematics", "force_acq",
+                                                        "recorder", "monitor"), "1 kHz",
+           REALTIME, "15-joint system state"),
+    Stream("sys/forces", msg.FILTERED_FORCES, "force_acq", ("kinematics", "recorder",
+                                                           "monitor"), "1 kHz", REALTIME,
+           "filtered forces, base frame"),
+    Stream("sys/setpoint", msg.JOINT_SETPOINT, "kinematics", ("servo_comm", "recorder"),
+           "kinematics rate (1 kHz)", REALTIME_FIFO, "15-joint set-point"),
+    Stream("sys/diag", msg.SOLVER_DIAGNOSTICS, "kinematics", ("recorder", "monitor"),
+           "kinematics rate", BULK, "solver diagnostics"),
+    Stream("sys/status", msg.SYSTEM_STATUS, "servo_comm", ("kinematics", "force_acq",
+                                                          "recorder", "monitor", "operator"),
+           "10 Hz and on every change", CONTROL, "system mode"),
+    Stream("ops/command", msg.OPERATOR_COMMAND, "operator", ("servo_comm", "kinematics",
+                                                            "force_acq", "recorder"),
+           "on event", CONTROL, "operator commands"),
+    Stream("proc/{role}/alive", None, "*", ("monitor", "servo_comm"), "token", CONTROL,
+           "liveliness token of every process"),
+)
+
+
+def prefix(deployment: str) -> str:
+    if not DEPLOYMENT.match(deployment):
+        raise ValueError(f"deployment name {deployment!r}: use 1-32 of a-z 0-9 _ -, "
+                         "starting with a letter or digit")
+    return f"handarm/{deployment}"
+
+
+def key(deployment: str, stream: Stream, controller: str | None = None,
+        role: str | None = None) -> str:
+    """The concrete key of a stream."""
+    rel = stream.key
+    if stream.per_controller:
+        if controller not in msg.CONTROLLERS:
+            raise ValueError(f"{stream.key}: controller must be one of {msg.CONTROLLERS}")
+        rel = rel.replace("{controller}", controller)
+    if "{role}" in rel:
+        if role not in ROLES:
+            raise ValueError(f"{stream.key}: role must be one of {ROLES}")
+        rel = rel.replace("{role}", role)
+    return f"{prefix(deployment)}/{rel}"
+
+
+def stream(rel_key: str) -> Stream:
+    """The table row of a key template, e.g. stream('ctrl/{controller}/state')."""
+    for s in STREAMS:
+        if s.key == rel_key:
+            return s
+    raise KeyError(f"no stream {rel_key!r} in the key table")
+
+
+def wildcard(deployment: str, s: Stream) -> str:
+    """A key expression matching every concrete key of a stream."""
+    rel = s.key.replace("{controller}", "*").replace("{role}", "*")
+    return f"{prefix(deployment)}/{rel}"

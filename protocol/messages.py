@@ -1,0 +1,158 @@
+"""Every message schema of the system (the hardware's and the supervisor's).
+
+Units: rad, rad/s, N m, N, m, ns. Joint arrays are in the controller's joint order (SPEC.md,
+"Controllers"), or in the system's 15-joint order (arm joints, then fingers 1, 2, 3, each
+proximal to distal) for the `sys/` messages.
+"""
+
+from __future__ import annotations
+
+from .schema import Field, Schema
+
+CONTROLLERS = ("puma", "hand_a", "hand_b")
+# hand_a drives fingers 1 and 2 (6 joint processors, like a Unimation controller), hand_b the
+# opposed finger 3 (thumb).
+CONTROLLER_JOINTS = {"puma": 6, "hand_a": 6, "hand_b": 3}
+SYSTEM_JOINTS = 15
+MODES = ("INIT", "READY", "RUNNING", "SAFE_HOLD")
+FAULTS = ("none", "watchdog", "estop", "command")
+SENSORS = ("tip1", "tip2", "tip3", "palm")
+
+BIG = 1e6  # generous bound on any physical value: a sanity range, not a limit
+
+CONTROLLER_STATE = Schema("ControllerState", 1, "A controller's joint state, every servo tick.", (
+    Field("controller", "str", choices=CONTROLLERS),
+    Field("tick", "int", doc="servo ticks since the controller started", lo=0, hi=2**62),
+    Field("mode", "str", doc="state machine (SPEC.md)", choices=MODES),
+    Field("q", "floats", "rad", "measured joint positions (encoder, quantised)", size="joints",
+          lo=-10.0, hi=10.0),
+    Field("qdot", "floats", "rad/s", "measured joint velocities", size="joints", lo=-BIG,
+          hi=BIG),
+    Field("q_cmd", "floats", "rad", "interpolated position command in use by the PD law",
+          size="joints", lo=-10.0, hi=10.0),
+    Field("tau", "floats", "N m", "joint torque applied by the PD law", size="joints", lo=-BIG,
+          hi=BIG),
+    Field("setpoint_seq", "int", doc="seq of the last applied set-point (0: none yet)", lo=0,
+          hi=2**63 - 1),
+    Field("setpoint_origin_ns", "int", "ns", "origin_ns of the last applied set-point", lo=0,
+          hi=2**63 - 1),
+    Field("setpoint_rx_ns", "int", "ns", "controller's monotonic time when that set-point was "
+          "received and validated", lo=0, hi=2**63 - 1),
+))
+
+SETPOINT = Schema("SetPoint", 1, "Joint set-point for one controller, at the set-point period.", (
+    Field("controller", "str", choices=CONTROLLERS),
+    Field("q", "floats", "rad", "position set-point", size="joints", lo=-10.0, hi=10.0),
+    Field("qdot", "floats", "rad/s", "velocity feed-forward", size="joints", lo=-100.0,
+          hi=100.0),
+))
+
+CONTROLLER_STATUS = Schema("ControllerStatus", 1,
+                           "A controller's state machine and counters, 10 Hz and on change.", (
+    Field("controller", "str", choices=CONTROLLERS),
+    Field("mode", "str", choices=MODES),
+    Field("fault", "str", doc="why the controller is in SAFE_HOLD ('none' otherwise)",
+          choices=FAULTS),
+    Field("standstill", "bool", doc="every joint below 0.01 rad/s"),
+    Field("hold_q", "floats", "rad", "position held in READY and SAFE_HOLD: the first set-point "
+          "after a reset must equal it", size="joints", lo=-10.0, hi=10.0),
+    Field("tick", "int", lo=0, hi=2**62),
+    Field("watchdog_ms", "float", "ms", "command timeout", lo=0.0, hi=1000.0),
+    Field("setpoint_period_ms", "float", "ms", lo=0.0, hi=1000.0),
+    Field("received", "int", doc="set-points received", lo=0, hi=2**63 - 1),
+    Field("applied", "int", doc="set-points applied", lo=0, hi=2**63 - 1),
+    Field("rejected_stale", "int", doc="seq not above the last applied one", lo=0,
+          hi=2**63 - 1),
+    Field("rejected_invalid", "int", doc="undecodable, wrong shape, NaN/Inf", lo=0,
+          hi=2**63 - 1),
+    Field("rejected_limits", "int", doc="outside joint or velocity limits", lo=0, hi=2**63 - 1),
+    Field("rejected_mode", "int", doc="not accepted in this mode (SAFE_HOLD, or a first "
+          "set-point away from hold_q)", lo=0, hi=2**63 - 1),
+    Field("missed_periods", "int", doc="set-point periods that passed without a set-point",
+          lo=0, hi=2**63 - 1),
+    Field("overruns", "int", doc="servo ticks that started late by more than one period", lo=0,
+          hi=2**63 - 1),
+))
+
+CONTROLLER_COMMAND = Schema("ControllerCommand", 1, "An explicit command to one controller.", (
+    Field("controller", "str", choices=CONTROLLERS),
+    Field("command", "str", doc="reset: SAFE_HOLD (at standstill) -> READY; estop: -> SAFE_HOLD",
+          choices=("reset", "estop")),
+    Field("reason", "str", max_len=200),
+))
+
+SENSOR_SAMPLE = Schema("SensorSample", 1,
+                       "Raw fingertip and palm force readings, each in its sensor's frame.", (
+    Field("tick", "int", lo=0, hi=2**62),
+    Field("sample", "int", doc="sample counter of the sensors", lo=0, hi=2**62),
+    Field("tips", "floats", "N", "fingertip forces, 3 per fingertip, fingers 1, 2, 3",
+          size=9, lo=-BIG, hi=BIG),
+    Field("palm", "floats", "N", "palm force", size=3, lo=-BIG, hi=BIG),
+    Field("saturated", "ints", doc="per sensor (tip1, tip2, tip3, palm): 1 if saturated",
+          size=4, lo=0, hi=1),
+))
+
+TRUTH = Schema("GroundTruth", 1, "The emulator's true state, for tests and recordings only: "
+               "the supervisor never subscribes to it.", (
+    Field("tick", "int", lo=0, hi=2**62),
+    Field("q", "floats", "rad", "true joint positions, system order", size=SYSTEM_JOINTS,
+          lo=-10.0, hi=10.0),
+    Field("qdot", "floats", "rad/s", size=SYSTEM_JOINTS, lo=-BIG, hi=BIG),
+    Field("tips", "floats", "N", "true contact forces on the fingertips, base frame", size=9,
+          lo=-BIG, hi=BIG),
+    Field("palm", "floats", "N", "true contact force on the palm, base frame", size=3,
+          lo=-BIG, hi=BIG),
+))
+
+TICK = Schema("Tick", 1, "Lockstep clock: advance the hardware to this tick count.", (
+    Field("tick", "int", doc="target tick (absolute: a duplicate is harmless)", lo=0,
+          hi=2**62),
+))
+
+SYSTEM_STATE = Schema("SystemState", 1, "The three controllers' states as one 15-joint state.", (
+    Field("tick", "int", doc="the puma controller's tick", lo=0, hi=2**62),
+    Field("q", "floats", "rad", size=SYSTEM_JOINTS, lo=-10.0, hi=10.0),
+    Field("qdot", "floats", "rad/s", size=SYSTEM_JOINTS, lo=-BIG, hi=BIG),
+    Field("modes", "str", doc="controller modes, comma separated in CONTROLLERS order",
+          max_len=64),
+    Field("ok", "bool", doc="every controller RUNNING or READY and fresh"),
+))
+
+FILTERED_FORCES = Schema("FilteredForces", 1, "Tared, filtered forces in the base frame.", (
+    Field("tips", "floats", "N", size=9, lo=-BIG, hi=BIG),
+    Field("palm", "floats", "N", size=3, lo=-BIG, hi=BIG),
+    Field("contact", "ints", doc="per sensor: 1 in contact", size=4, lo=0, hi=1),
+    Field("faults", "ints", doc="per sensor: 0 ok, 1 frozen, 2 non-finite, 3 saturated",
+          size=4, lo=0, hi=3),
+))
+
+JOINT_SETPOINT = Schema("JointSetpoint", 1, "The kinematics board's 15-joint set-point.", (
+    Field("q", "floats", "rad", size=SYSTEM_JOINTS, lo=-10.0, hi=10.0),
+    Field("qdot", "floats", "rad/s", size=SYSTEM_JOINTS, lo=-100.0, hi=100.0),
+))
+
+SOLVER_DIAGNOSTICS = Schema("SolverDiagnostics", 1, "The solver's diagnostics, each step.", (
+    Field("e", "floats", "m, rad", "task error", max_size=9, lo=-BIG, hi=BIG),
+    Field("e_norm", "float", "m", lo=0.0, hi=BIG),
+    Field("alpha", "floats", doc="a1, a2, a3", size=3, lo=0.0, hi=1.0),
+    Field("lam", "float", "1/s", lo=-BIG * BIG, hi=BIG * BIG),
+    Field("latched", "bool"),
+    Field("stuck", "bool"),
+    Field("damped", "bool"),
+    Field("velocity_scale", "float", lo=0.0, hi=1.0),
+    Field("late", "int", doc="loop cycles that started late so far", lo=0, hi=2**63 - 1),
+))
+
+SYSTEM_STATUS = Schema("SystemStatus", 1, "servo_comm's view of the whole system.", (
+    Field("mode", "str", choices=("STARTING", "READY", "RUNNING", "SAFE_HOLD")),
+    Field("fault", "str", max_len=200),
+))
+
+OPERATOR_COMMAND = Schema("OperatorCommand", 1, "`handarm ctl` commands.", (
+    Field("command", "str", choices=("reset", "estop", "task", "behaviour", "tare")),
+    Field("argument", "str", doc="task text (TOML) or behaviour name", max_len=8192),
+), max_bytes=16384)
+
+ALL = (CONTROLLER_STATE, SETPOINT, CONTROLLER_STATUS, CONTROLLER_COMMAND, SENSOR_SAMPLE, TRUTH,
+       TICK, SYSTEM_STATE, FILTERED_FORCES, JOINT_SETPOINT, SOLVER_DIAGNOSTICS, SYSTEM_STATUS,
+       OPERATOR_COMMAND)

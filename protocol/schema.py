@@ -1,0 +1,62 @@
+"""How a message schema is declared: named, typed, unit-carrying fields with ranges.
+
+Every message is a msgpack map with the common header fields first (`HEADER`), then the
+schema's own fields. Arrays are msgpack arrays; their length is fixed by the schema or, for a
+per-controller array, by the controller's joint count (`size="joints"`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+KINDS = ("int", "float", "str", "bool", "floats", "ints")
+
+
+@dataclass(frozen=True)
+class Field:
+    name: str
+    kind: str  # one of KINDS; "floats"/"ints" are arrays
+    unit: str = ""
+    doc: str = ""
+    size: int | str | None = None  # arrays: exact length, "joints" (per controller) or None
+    max_size: int = 64  # arrays of variable length: at most this many items
+    lo: float | None = None  # inclusive range of a number or of every array item
+    hi: float | None = None
+    choices: tuple[str, ...] | None = None  # strings: the allowed values
+    max_len: int = 64  # strings: at most this many characters
+    optional: bool = False
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ValueError(f"field {self.name}: unknown kind {self.kind!r}")
+
+
+@dataclass(frozen=True)
+class Schema:
+    name: str
+    version: int
+    doc: str
+    fields: tuple[Field, ...]
+    max_bytes: int = 4096  # a payload larger than this is refused before unpacking
+
+    @property
+    def all_fields(self) -> tuple[Field, ...]:
+        return HEADER + self.fields
+
+
+U63 = float(2**63 - 1)
+
+HEADER: tuple[Field, ...] = (
+    Field("v", "int", doc="schema version of this message", lo=1, hi=65535),
+    Field("sender", "str", doc="sender id: role and instance, e.g. 'emulator/puma'",
+          max_len=64),
+    Field("epoch", "int", "ns", "boot epoch of the sender: wall-clock time at its start; a new "
+          "epoch means the sender restarted and its sequence starts again", lo=0, hi=U63),
+    Field("seq", "int", doc="sequence number, +1 per message of this sender on this key",
+          lo=0, hi=U63),
+    Field("t_ns", "int", "ns", "sender's monotonic clock when the message was sent", lo=0,
+          hi=U63),
+    Field("origin_ns", "int", "ns", "monotonic time at which the sample this message derives "
+          "from was taken (a controller's state sampling, end to end); same host clock only",
+          lo=0, hi=U63),
+)

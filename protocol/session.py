@@ -1,0 +1,191 @@
+"""Zenoh session setup in one place: configuration, opening and closing, QoS from the key table.
+
+Endpoints are spelled like zenoh's own examples: `--connect tcp/127.0.0.1:7447`,
+`--listen tcp/127.0.0.1:7447`. Multicast scouting is OFF by default (tests and separate
+deployments must never find each other by accident), gossip too unless asked for.
+
+Always open sessions with `open_session` (a context manager): a session that is never closed
+can hang the interpreter at exit (zenoh-python #434, reproduced on 1.10.2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from typing import Any
+
+import zenoh
+
+from .keys import QoS, Stream
+
+MODES = ("peer", "client", "router")
+DEFAULT_ROUTER = "tcp/127.0.0.1:7447"  # where clients connect unless told otherwise
+PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream", "unixpipe", "serial",
+             "vsock")
+
+
+class SessionError(RuntimeError):
+    """A session could not be opened (zenoh's own message included)."""
+
+
+def _check_endpoint(endpoint: str, what: str) -> str:
+    if not isinstance(endpoint, str) or "/" not in endpoint:
+        raise ValueError(f"{what} endpoint {endpoint!r}: spell it like tcp/127.0.0.1:7447")
+    proto = endpoint.split("/", 1)[0]
+    if proto not in PROTOCOLS:
+        raise ValueError(f"{what} endpoint {endpoint!r}: unknown protocol {proto!r} "
+                         f"(one of {', '.join(PROTOCOLS)})")
+    return endpoint
+
+
+def make_config(mode: str = "client", connect: Sequence[str] = (),
+                listen: Sequence[str] = (), *, multicast_scouting: bool = False,
+                gossip: bool = False, user: str | None = None, password: str | None = None,
+                timestamping: bool | None = None, exit_on_failure: bool | None = None,
+                connect_timeout_ms: int | None = None,
+                extra: dict[str, Any] | None = None) -> zenoh.Config:
+    """A zenoh.Config for this project.
+
+    - `mode`: "peer", "client" or "router"; `connect`/`listen`: endpoints such as
+      "tcp/127.0.0.1:7447" (empty `listen`: zenoh's default for the mode: a router listens on
+      tcp/[::]:7447, a peer on a random port, a client nowhere).
+    - `multicast_scouting`, `gossip`: off unless asked for.
+    - `user`/`password`: usrpwd credentials (transport.auth.usrpwd), both or neither.
+    - `timestamping`: attach Zenoh HLC timestamps to what this session publishes (None: zenoh's
+      default, on for routers only).
+    - `exit_on_failure`/`connect_timeout_ms`: fail `zenoh.open` when the connect endpoints are
+      unreachable (a client does by default, at once; a peer keeps retrying unless set).
+    - `extra`: any other config path -> value (JSON-serialisable), e.g.
+      {"transport/link/tx/lease": 500}.
+    """
+    if mode not in MODES:
+        raise ValueError(f"zenoh mode {mode!r}: one of {', '.join(MODES)}")
+    if isinstance(connect, str) or isinstance(listen, str):
+        raise TypeError("connect and listen are lists of endpoints, not one string")
+    if (user is None) != (password is None):
+        raise ValueError("usrpwd credentials need both user and password")
+    conf = zenoh.Config()
+
+    def put(path: str, value: Any) -> None:
+        conf.insert_json5(path, json.dumps(value))
+
+    put("mode", mode)
+    if connect:
+        put("connect/endpoints", [_check_endpoint(e, "connect") for e in connect])
+    if listen:
+        put("listen/endpoints", [_check_endpoint(e, "listen") for e in listen])
+    put("scouting/multicast/enabled", bool(multicast_scouting))
+    put("scouting/gossip/enabled", bool(gossip))
+    if user is not None:
+        put("transport/auth/usrpwd/user", user)
+        put("transport/auth/usrpwd/password", password)
+    if timestamping is not None:
+        put("timestamping/enabled", bool(timestamping))
+    if exit_on_failure is not None:
+        put("connect/exit_on_failure", bool(exit_on_failure))
+    if connect_timeout_ms is not None:
+        put("connect/timeout_ms", int(connect_timeout_ms))
+    for path, value in (extra or {}).items():
+        put(path, value)
+    return conf
+
+
+@contextmanager
+def open_session(config: zenoh.Config) -> Iterator[zenoh.Session]:
+    """Open a session and close it on every exit path (exceptions included).
+
+    Raises SessionError when zenoh cannot open it (e.g. a client whose router is unreachable:
+    zenoh fails at once with "Unable to connect to any of [...]").
+    """
+    try:
+        session = zenoh.open(config)
+    except zenoh.ZError as e:
+        where = _describe(config)
+        raise SessionError(f"cannot open the zenoh session ({where}): {e}") from e
+    try:
+        yield session
+    finally:
+        session.close()
+
+
+def _describe(config: zenoh.Config) -> str:
+    try:
+        mode = json.loads(config.get_json("mode")) or "peer"
+        connect = json.loads(config.get_json("connect/endpoints")) or []
+    except Exception:  # only decoration of the message
+        return "see the zenoh config"
+    if isinstance(connect, dict):  # per-mode endpoints
+        connect = connect.get(mode, [])
+    return f"mode {mode}, connect {', '.join(connect) or 'none'}"
+
+
+# --------------------------------------------------------------------------------------------
+# QoS from the key table
+
+
+def publisher_options(qos: QoS) -> dict[str, Any]:
+    """declare_publisher keyword arguments of a QoS row."""
+    return {"priority": getattr(zenoh.Priority, qos.priority),
+            "congestion_control": getattr(zenoh.CongestionControl, qos.congestion),
+            "express": qos.express}
+
+
+def receive_handler(qos: QoS) -> zenoh.handlers.RingChannel[Any] | zenoh.handlers.FifoChannel[Any]:
+    """The channel a subscriber of this QoS receives through: ring (newest `depth`) or fifo."""
+    if qos.receive == "ring":
+        return zenoh.handlers.RingChannel(qos.depth)
+    if qos.receive == "fifo":
+        return zenoh.handlers.FifoChannel(qos.depth)
+    raise ValueError(f"unknown receive mode {qos.receive!r}")
+
+
+def declare_publisher(session: zenoh.Session, stream: Stream, key_expr: str) -> zenoh.Publisher:
+    """A publisher on a concrete key of `stream` (keys.key(...)) with the stream's QoS."""
+    if stream.schema is None:
+        raise ValueError(f"{stream.key} is a liveliness token: use declare_token")
+    return session.declare_publisher(key_expr, **publisher_options(stream.qos))
+
+
+def declare_subscriber(session: zenoh.Session, stream: Stream, key_expr: str
+                       ) -> zenoh.Subscriber[Any]:
+    """A subscriber on a key (or keys.wildcard(...)) of `stream`, with its receive channel.
+
+    Receive with `sub.recv()` (blocking) on the loop thread; drain fifo subscribers promptly:
+    an undrained FifoChannel stalls the session's whole reception.
+    """
+    if stream.schema is None:
+        raise ValueError(f"{stream.key} is a liveliness token: use "
+                         "session.liveliness().declare_subscriber")
+    return session.declare_subscriber(key_expr, receive_handler(stream.qos))
+
+
+def declare_token(session: zenoh.Session, key_expr: str) -> zenoh.LivelinessToken:
+    """A liveliness token (ctrl/<c>/alive, proc/<role>/alive): alive while the session is."""
+    return session.liveliness().declare_token(key_expr)
+
+
+# --------------------------------------------------------------------------------------------
+# Command line
+
+
+def add_session_arguments(parser: argparse.ArgumentParser, *, default_mode: str = "client"
+                          ) -> None:
+    """--mode, --connect ENDPOINT (repeatable), --listen ENDPOINT (repeatable)."""
+    g = parser.add_argument_group("zenoh session")
+    g.add_argument("--mode", "-m", choices=MODES, default=default_mode,
+                   help=f"zenoh session mode (default: {default_mode})")
+    g.add_argument("--connect", "-e", metavar="ENDPOINT", action="append", default=None,
+                   help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable; "
+                   f"default for a client: {DEFAULT_ROUTER})")
+    g.add_argument("--listen", "-l", metavar="ENDPOINT", action="append", default=None,
+                   help="endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)")
+
+
+def config_from_args(args: argparse.Namespace, **kwargs: Any) -> zenoh.Config:
+    """make_config from add_session_arguments' options (kwargs: make_config's others)."""
+    connect = args.connect
+    if connect is None:
+        connect = [DEFAULT_ROUTER] if args.mode == "client" else []
+    return make_config(args.mode, connect, args.listen or [], **kwargs)

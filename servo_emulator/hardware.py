@@ -1,0 +1,127 @@
+"""The emulated hardware as one tick-driven object: three controllers, the plant, the world.
+
+No I/O and no clock: `process.py` feeds it decoded messages and calls `tick` (every servo
+period in real time, or once per tick message in lockstep). Controllers (SPEC.md):
+`puma` drives joints 0-5, `hand_a` fingers 1 and 2 (joints 6-11: a Unimation controller has
+six joint processors), `hand_b` the opposed finger 3 (joints 12-14). Contact couples them,
+which is why the three run in one process by default.
+
+Per tick: each controller turns its set-points into (q_cmd, qdot_cmd); the joint processors'
+saturated PD laws (`plant.pd_torque`) give the motor torques; the plant integrates in
+`substeps` sub-steps with the contact torques J^T F of the world re-evaluated at each one
+(a stiff surface needs it); the sensors sample the contact forces.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from handarm.kinematics import models
+from handarm.kinematics.contact import Plane
+
+from . import plant
+from .controller import Controller, ControllerConfig
+from .sensors import ForceSensors, Reading, SensorParams
+from .world import HeldObject, World
+
+JOINTS = {"puma": np.arange(0, 6), "hand_a": np.arange(6, 12), "hand_b": np.arange(12, 15)}
+
+
+@dataclass(frozen=True)
+class EmulatorParams:
+    """The [emulator] section of the configuration."""
+
+    tick_s: float = 1e-3  # servo period (1 kHz, the Unimation joint processors)
+    setpoint_period_s: float = 1e-3  # 0.028 reproduces the original LSI-11 period
+    watchdog_s: float = 0.02  # command timeout, 2-200 ms, never off
+    arm_decel_rad_s2: float = 4.0  # SAFE_HOLD deceleration limit, Puma joints
+    hand_decel_rad_s2: float = 40.0  # SAFE_HOLD deceleration limit, hand joints
+    substeps: int = 10
+    gravity_compensation: bool = True
+    plane_contact: bool = True  # the [world.plane] surface
+    held_object: bool = True
+    object: HeldObject = field(default_factory=HeldObject)
+    sensors: SensorParams = field(default_factory=SensorParams)
+    start: tuple[float, ...] = ()  # 15 joint positions; empty: the hand-arm model's q0
+    status_hz: float = 10.0
+
+    def __post_init__(self) -> None:
+        if self.substeps < 1:
+            raise ValueError(f"substeps must be >= 1, got {self.substeps}")
+        if self.start and len(self.start) != 15:
+            raise ValueError(f"start must list 15 joint positions, got {len(self.start)}")
+        if not self.status_hz > 0:
+            raise ValueError(f"status_hz must be > 0, got {self.status_hz}")
+        for name in ("arm_decel_rad_s2", "hand_decel_rad_s2"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        self.controller_config("puma")  # validates the timing parameters
+
+    def controller_config(self, name: str) -> ControllerConfig:
+        """The controller `name`'s limits (from the hand-arm model and the plant) and timing."""
+        idx = JOINTS[name]
+        model, resolution = models.get("hand-arm"), plant.hand_arm_params().resolution
+        decel = self.arm_decel_rad_s2 if name == "puma" else self.hand_decel_rad_s2
+        return ControllerConfig(name=name, qlim=model.qlim[:, idx],
+                                qdot_max=model.qdot_max[idx], resolution=resolution[idx],
+                                decel_limit=np.full(len(idx), decel), tick_s=self.tick_s,
+                                setpoint_period_s=self.setpoint_period_s,
+                                watchdog_s=self.watchdog_s)
+
+
+@dataclass
+class TickResult:
+    tick: int
+    reading: Reading | None  # a new sensor sample, or None between samples
+    tips: np.ndarray  # true contact forces (3, 3), base frame
+    palm: np.ndarray
+
+
+class Hardware:
+    def __init__(self, params: EmulatorParams, plane: Plane | None) -> None:
+        self.params = params
+        self.model = models.get("hand-arm")
+        self.plant_params = plant.hand_arm_params()
+        q0 = np.asarray(params.start, dtype=float) if params.start else self.model.q0
+        self.state = plant.make_state(self.plant_params, q0)
+        self.controllers = {name: Controller(params.controller_config(name)) for name in JOINTS}
+        self.world = World(self.model, plane if params.plane_contact else None,
+                           params.object if params.held_object else None)
+        self.sensors = ForceSensors(params.sensors, params.tick_s)
+        self.tick_count = 0
+        self._q_cmd = q0.copy()
+        self._qd_cmd = np.zeros(15)
+        self._tau = np.zeros(15)
+        self._contacts = self.world.contacts(self.state.q, self.state.qd)
+
+    def q_meas(self, controller: str) -> np.ndarray:
+        return self.state.q_meas[JOINTS[controller]]
+
+    def setpoint(self, controller: str, message: dict, rx_ns: int) -> str:
+        return self.controllers[controller].accept_setpoint(message, rx_ns)
+
+    def command(self, controller: str, name: str) -> bool:
+        return self.controllers[controller].command(name, self.q_meas(controller).copy())
+
+    def tick(self) -> TickResult:
+        p, s = self.params, self.state
+        for name, c in self.controllers.items():
+            idx = JOINTS[name]
+            q_cmd, qd_cmd = c.tick(s.q_meas[idx].copy())
+            self._q_cmd[idx] = q_cmd
+            self._qd_cmd[idx] = qd_cmd
+        plant.pd_torque(self.plant_params, s, self._q_cmd, self._qd_cmd,
+                        p.gravity_compensation, out=self._tau)
+        plant.step(self.plant_params, s, self._tau, self.world.torque, p.tick_s, p.substeps,
+                   out=s)
+        self._contacts = self.world.contacts(s.q, s.qd)
+        reading = None
+        if self.sensors.due(self.tick_count):
+            reading = self.sensors.read(self._contacts.tips, self._contacts.palm,
+                                        self.world.data.tips[:, :3, :3],
+                                        self.world.palm_rotation())
+        result = TickResult(self.tick_count, reading, self._contacts.tips, self._contacts.palm)
+        self.tick_count += 1
+        return result

@@ -1,0 +1,229 @@
+"""The emulator process: the hardware on the bus (read -> update -> write, once per tick).
+
+read:   drain commands and set-points (untrusted bytes: decoded and validated, rejects
+        counted), and in lockstep wait for the clock's tick;
+update: `Hardware.tick` (controllers, PD laws, plant, world, sensors);
+write:  each controller's state (every tick), status (10 Hz and on change), the sensor sample
+        (at the sensor rate), the ground truth (every tick).
+
+Real-time clock: ticks are scheduled on absolute deadlines of the monotonic clock (sleep to
+the next deadline; a tick that starts more than one period late counts as an overrun and the
+schedule restarts from now, it is not caught up in a burst). Lockstep: the process advances
+exactly to the tick number each clock/tick message gives.
+"""
+
+from __future__ import annotations
+
+import gc
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from handarm.config import Config
+from handarm.protocol import keys, session
+from handarm.protocol import messages as msg
+from handarm.protocol.codec import DecodeStats, Encoder, ProtocolError
+from handarm.signals import StopFlag
+
+from .hardware import JOINTS, Hardware, TickResult
+
+SENDER = "emulator"
+
+
+@dataclass
+class _Bus:
+    """The emulator's publishers, subscribers and encoders."""
+
+    state: dict[str, zenoh.Publisher] = field(default_factory=dict)
+    status: dict[str, zenoh.Publisher] = field(default_factory=dict)
+    setpoint: dict[str, Any] = field(default_factory=dict)
+    command: dict[str, Any] = field(default_factory=dict)
+    tokens: list[Any] = field(default_factory=list)
+    enc_state: dict[str, Encoder] = field(default_factory=dict)
+    enc_status: dict[str, Encoder] = field(default_factory=dict)
+    sensors: zenoh.Publisher | None = None
+    truth: zenoh.Publisher | None = None
+    tick: Any = None
+    enc_sensors: Encoder | None = None
+    enc_truth: Encoder | None = None
+
+
+class Emulator:
+    def __init__(self, cfg: Config, zsession: zenoh.Session, lockstep: bool,
+                 log: logging.Logger) -> None:
+        self.cfg, self.session, self.lockstep, self.log = cfg, zsession, lockstep, log
+        self.hw = Hardware(cfg.emulator, cfg.world.plane)
+        self.stats = {name: DecodeStats() for name in JOINTS}
+        self.overruns = 0
+        self.status_every = max(1, round(1.0 / (cfg.emulator.status_hz * cfg.emulator.tick_s)))
+        self.bus = self._declare()
+        self._truth_q = np.zeros(15)
+
+    def _declare(self) -> _Bus:
+        d, s, b = self.cfg.bus.deployment, self.session, _Bus()
+        st = {name: keys.stream(name) for name in (
+            "ctrl/{controller}/state", "ctrl/{controller}/status", "ctrl/{controller}/setpoint",
+            "ctrl/{controller}/command", "ctrl/{controller}/alive")}
+        for c in msg.CONTROLLERS:
+            n = msg.CONTROLLER_JOINTS[c]
+            b.state[c] = session.declare_publisher(
+                s, st["ctrl/{controller}/state"], keys.key(d, st["ctrl/{controller}/state"], c))
+            b.status[c] = session.declare_publisher(
+                s, st["ctrl/{controller}/status"], keys.key(d, st["ctrl/{controller}/status"],
+                                                            c))
+            b.setpoint[c] = session.declare_subscriber(
+                s, st["ctrl/{controller}/setpoint"],
+                keys.key(d, st["ctrl/{controller}/setpoint"], c))
+            b.command[c] = session.declare_subscriber(
+                s, st["ctrl/{controller}/command"],
+                keys.key(d, st["ctrl/{controller}/command"], c))
+            b.enc_state[c] = Encoder(msg.CONTROLLER_STATE, f"{SENDER}/{c}", joints=n)
+            b.enc_status[c] = Encoder(msg.CONTROLLER_STATUS, f"{SENDER}/{c}", joints=n)
+            b.tokens.append(session.declare_token(
+                s, keys.key(d, st["ctrl/{controller}/alive"], c)))
+        sensors, truth = keys.stream("sensors/raw"), keys.stream("truth")
+        b.sensors = session.declare_publisher(s, sensors, keys.key(d, sensors))
+        b.truth = session.declare_publisher(s, truth, keys.key(d, truth))
+        b.enc_sensors = Encoder(msg.SENSOR_SAMPLE, SENDER)
+        b.enc_truth = Encoder(msg.TRUTH, SENDER)
+        if self.lockstep:
+            tick = keys.stream("clock/tick")
+            b.tick = session.declare_subscriber(s, tick, keys.key(d, tick))
+        alive = keys.stream("proc/{role}/alive")
+        b.tokens.append(session.declare_token(s, keys.key(d, alive, role="emulator")))
+        return b
+
+    # ---------------------------------------------------------------- read
+
+    def _read(self) -> None:
+        for c in msg.CONTROLLERS:
+            stats, n = self.stats[c], msg.CONTROLLER_JOINTS[c]
+            while (sample := self.bus.command[c].try_recv()) is not None:
+                try:
+                    m = stats.decode(msg.CONTROLLER_COMMAND, sample.payload.to_bytes())
+                except ProtocolError:
+                    continue
+                if m["controller"] == c:
+                    accepted = self.hw.command(c, m["command"])
+                    self.log.info("%s: command %s (%s) %s", c, m["command"], m["reason"],
+                                  "accepted" if accepted else "refused")
+            while (sample := self.bus.setpoint[c].try_recv()) is not None:
+                rx = time.monotonic_ns()
+                try:
+                    m = stats.decode(msg.SETPOINT, sample.payload.to_bytes(), joints=n)
+                except ProtocolError:
+                    self.hw.controllers[c].counters.received += 1
+                    self.hw.controllers[c].counters.rejected_invalid += 1
+                    continue
+                if m["controller"] != c:
+                    self.hw.controllers[c].counters.rejected_invalid += 1
+                    continue
+                self.hw.setpoint(c, m, rx)
+
+    # ---------------------------------------------------------------- write
+
+    def _write(self, r: TickResult) -> None:
+        hw, b = self.hw, self.bus
+        now = time.monotonic_ns()
+        for c, ctrl in hw.controllers.items():
+            idx = JOINTS[c]
+            b.state[c].put(b.enc_state[c].encode({
+                "controller": c, "tick": hw.tick_count, "mode": ctrl.mode,
+                "q": hw.state.q_meas[idx], "qdot": hw.state.qd_meas[idx], "q_cmd": ctrl.q_cmd,
+                "tau": hw.state.tau[idx], "setpoint_seq": ctrl.last_seq,
+                "setpoint_origin_ns": ctrl.last_origin_ns, "setpoint_rx_ns": ctrl.last_rx_ns,
+            }, origin_ns=now))
+            if ctrl.take_changed() or hw.tick_count % self.status_every == 0:
+                self._status(c)
+        if r.reading is not None:
+            b.sensors.put(b.enc_sensors.encode({
+                "tick": hw.tick_count, "sample": r.reading.sample,
+                "tips": r.reading.tips.ravel(), "palm": r.reading.palm,
+                "saturated": r.reading.saturated}, origin_ns=now))
+        b.truth.put(b.enc_truth.encode({
+            "tick": hw.tick_count, "q": hw.state.q, "qdot": hw.state.qd,
+            "tips": r.tips.ravel(), "palm": r.palm}, origin_ns=now))
+
+    def _status(self, c: str) -> None:
+        ctrl, cfg = self.hw.controllers[c], self.cfg.emulator
+        k = ctrl.counters
+        self.bus.status[c].put(self.bus.enc_status[c].encode({
+            "controller": c, "mode": ctrl.mode, "fault": ctrl.fault,
+            "standstill": ctrl.standstill, "hold_q": ctrl.hold_q, "tick": self.hw.tick_count,
+            "watchdog_ms": cfg.watchdog_s * 1e3, "setpoint_period_ms": cfg.setpoint_period_s
+            * 1e3, "received": k.received, "applied": k.applied,
+            "rejected_stale": k.rejected_stale, "rejected_invalid": k.rejected_invalid,
+            "rejected_limits": k.rejected_limits, "rejected_mode": k.rejected_mode,
+            "missed_periods": k.missed_periods, "overruns": self.overruns}))
+
+    # ---------------------------------------------------------------- the loop
+
+    def step(self) -> None:
+        self._read()
+        self._write(self.hw.tick())
+
+    def run(self, stop: StopFlag) -> None:
+        gc.collect()
+        gc.freeze()  # start-up objects never again scanned: shorter collector pauses
+        if self.lockstep:
+            self._run_lockstep(stop)
+        else:
+            self._run_realtime(stop)
+
+    def _run_realtime(self, stop: StopFlag) -> None:
+        period = round(self.cfg.emulator.tick_s * 1e9)
+        deadline = time.monotonic_ns()
+        while not stop.is_set():
+            self.step()
+            deadline += period
+            now = time.monotonic_ns()
+            if now - deadline > period:
+                self.overruns += 1
+                deadline = now
+            elif deadline > now:
+                time.sleep((deadline - now) * 1e-9)
+
+    def _run_lockstep(self, stop: StopFlag) -> None:
+        stats = DecodeStats()
+        while not stop.is_set():
+            sample = self._recv(stop)
+            if sample is None:
+                continue
+            try:
+                target = stats.decode(msg.TICK, sample.payload.to_bytes())["tick"]
+            except ProtocolError as e:
+                self.log.warning("clock/tick refused: %s", e)
+                continue
+            while self.hw.tick_count < target and not stop.is_set():
+                self.step()
+
+    def _recv(self, stop: StopFlag) -> Any:
+        """Wait for the next tick message without blocking shutdown (polls at 1 ms: a blocking
+        recv would not return to the interpreter for SIGINT/SIGTERM; lockstep has no timing
+        to keep)."""
+        while not stop.is_set():
+            sample = self.bus.tick.try_recv()
+            if sample is not None:
+                return sample
+            stop.wait(0.001)
+        return None
+
+
+def run(cfg: Config, zconfig: zenoh.Config, lockstep: bool, stop: StopFlag,
+        log: logging.Logger) -> int:
+    with session.open_session(zconfig) as zs:
+        emulator = Emulator(cfg, zs, lockstep, log)
+        log.info("up: deployment %s, clock %s, %d controllers, watchdog %.0f ms, set-point "
+                 "period %.0f ms", cfg.bus.deployment, "lockstep" if lockstep else "real",
+                 len(JOINTS), cfg.emulator.watchdog_s * 1e3,
+                 cfg.emulator.setpoint_period_s * 1e3)
+        try:
+            emulator.run(stop)
+        finally:
+            log.info("stopping after %d ticks (%d overruns)", emulator.hw.tick_count,
+                     emulator.overruns)
+    return 0

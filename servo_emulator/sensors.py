@@ -1,0 +1,74 @@
+"""The fingertip and palm force sensors (their design is this project's choice).
+
+Three 3-axis fingertip sensors and a 3-axis palm sensor read the true contact forces of the
+world (sensed convention: the force the environment exerts on the robot) in their own
+frames: a fingertip sensor in its fingertip's link frame, the palm sensor in the palm frame.
+Each reading is  clip(R^T F + bias + noise, -saturation, +saturation), with Gaussian noise
+(per axis, independent), a constant bias per axis and symmetric saturation (the flag says
+which sensor saturated). Sensors sample at `rate_hz` (a whole number of servo ticks); between
+samples there is no new reading.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class SensorParams:
+    rate_hz: float = 1000.0
+    noise_N: float = 0.02  # standard deviation per axis
+    bias_N: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    saturation_N: float = 20.0
+    palm_saturation_N: float = 50.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not self.rate_hz > 0:
+            raise ValueError(f"sensor rate_hz must be > 0, got {self.rate_hz}")
+        if not self.noise_N >= 0:
+            raise ValueError(f"sensor noise_N must be >= 0, got {self.noise_N}")
+        if not (self.saturation_N > 0 and self.palm_saturation_N > 0):
+            raise ValueError("sensor saturation must be > 0")
+
+
+@dataclass
+class Reading:
+    tips: np.ndarray  # (3, 3) fingertip readings, sensor frames
+    palm: np.ndarray  # (3,)
+    saturated: np.ndarray  # (4,) int, tip1, tip2, tip3, palm
+    sample: int
+
+
+class ForceSensors:
+    def __init__(self, params: SensorParams, tick_s: float) -> None:
+        self.params = params
+        self.every = round(1.0 / (params.rate_hz * tick_s))
+        if self.every < 1 or abs(self.every * params.rate_hz * tick_s - 1.0) > 1e-9:
+            raise ValueError(f"sensor rate {params.rate_hz:g} Hz must divide the servo rate "
+                             f"{1.0 / tick_s:g} Hz")
+        self.rng = np.random.default_rng(params.seed)
+        self.bias = np.asarray(params.bias_N, dtype=float)
+        self.samples = 0
+
+    def due(self, tick: int) -> bool:
+        return tick % self.every == 0
+
+    def read(self, F_tips: np.ndarray, F_palm: np.ndarray, R_tips: np.ndarray,
+             R_palm: np.ndarray) -> Reading:
+        """One sample from base-frame forces and the sensor frames' rotations (base frame)."""
+        p = self.params
+        tips = np.matmul(F_tips[:, None, :], R_tips)[:, 0, :] + self.bias  # R_k^T F_k
+        palm = R_palm.T @ F_palm + self.bias
+        if p.noise_N > 0:
+            tips += self.rng.normal(0.0, p.noise_N, size=(3, 3))
+            palm += self.rng.normal(0.0, p.noise_N, size=3)
+        saturated = np.zeros(4, dtype=np.int64)
+        saturated[:3] = np.any(np.abs(tips) > p.saturation_N, axis=1)
+        saturated[3] = np.any(np.abs(palm) > p.palm_saturation_N)
+        self.samples += 1
+        return Reading(tips=np.clip(tips, -p.saturation_N, p.saturation_N),
+                       palm=np.clip(palm, -p.palm_saturation_N, p.palm_saturation_N),
+                       saturated=saturated, sample=self.samples)

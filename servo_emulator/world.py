@@ -1,0 +1,212 @@
+"""The environment the hand feels: a rigid plane and an object held in the grasp.
+
+Contact forces are computed on the 15-joint hand-arm model's fingertips and on the palm, in
+the base frame, SENSED convention (the force the environment exerts on the robot, as in
+kinematics/force.py), and act back on the joints as tau_ext = J^T F.
+
+- The plane (`kinematics.contact.Plane`: the report's surface at x = 1.05 by default) pushes
+  on any fingertip or on the palm centre that penetrates it, stiffness k (and damping).
+- The held object (a documented simplification, no source gives one): a massless elastic
+  slab of thickness w and stiffness k_obj between fingers 1, 2 (on its +n face) and the thumb
+  (on its -n face), n the palm's y axis (the direction the hand squeezes in; the slab turns
+  with the palm). A fingertip that penetrates a face by delta is pushed out along the face
+  normal by k_obj delta (no friction). Being massless, the slab sits where the forces along n
+  balance: its mid-plane s solves f(s) = 0 with f monotonic, found by bisection. w is chosen
+  so that the start posture squeezes each finger with `grip_N` (the thumb with twice that).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from handarm.kinematics import tree
+from handarm.kinematics.contact import Plane
+from handarm.kinematics.models import Model
+from handarm.kinematics.models.salisbury import PALM_OFFSET
+
+
+@dataclass(frozen=True)
+class HeldObject:
+    stiffness: float = 2000.0  # N/m
+    thickness: float | None = None  # m; None: from the start posture and grip_N
+    grip_N: float = 2.0  # squeeze per finger at the start posture
+
+    def __post_init__(self) -> None:
+        if not self.stiffness > 0:
+            raise ValueError(f"object stiffness must be > 0, got {self.stiffness}")
+        if self.thickness is not None and not self.thickness > 0:
+            raise ValueError(f"object thickness must be > 0, got {self.thickness}")
+        if not self.grip_N >= 0:
+            raise ValueError(f"object grip_N must be >= 0, got {self.grip_N}")
+
+
+@dataclass
+class Contacts:
+    """Contact forces of one evaluation, base frame, sensed on the robot."""
+
+    tips: np.ndarray  # (3, 3)
+    palm: np.ndarray  # (3,)
+    tau: np.ndarray  # (15,) J^T F
+
+
+class World:
+    """Evaluates contact forces and their joint torques for the hand-arm model."""
+
+    def __init__(self, model: Model, plane: Plane | None, held: HeldObject | None) -> None:
+        if model.name != "hand-arm":
+            raise ValueError("the world needs the 15-joint hand-arm model")
+        self.model = model
+        self.data = model.make_data()
+        self.has_plane = plane is not None
+        plane = plane or Plane()
+        self.plane_point = np.asarray(plane.point, dtype=float)
+        self.plane_normal = np.asarray(plane.normal, dtype=float)
+        self.plane_k, self.plane_c = plane.stiffness, plane.damping
+        self.object_k = held.stiffness if held is not None else 0.0
+        self.palm_ancestor = np.zeros((1, model.n), dtype=np.bool_)
+        self.palm_ancestor[0, model.arm] = True  # the palm hangs from the Puma's last joint
+        self.palm_offset = np.ascontiguousarray(PALM_OFFSET)
+        self._flange = int(model.arm[-1])
+        self._tips_F, self._palm_F = np.zeros((3, 3)), np.zeros(3)
+        self._tau = np.zeros(model.n)
+        self.thickness = 0.0
+        if held is not None:
+            model.kinematics(model.q0, self.data)
+            n = (self.data.frames[int(model.arm[-1])] @ PALM_OFFSET)[:3, 1]
+            y = self.data.tips[:, :3, 3] @ n
+            gap = 0.5 * (y[0] + y[1]) - y[2]
+            self.thickness = held.thickness if held.thickness is not None else \
+                gap + 3.0 * held.grip_N / held.stiffness
+
+    def palm_rotation(self) -> np.ndarray:
+        """The palm frame's rotation (base frame) at the last evaluation."""
+        return self.data.frames[int(self.model.arm[-1])][:3, :3]
+
+    def contacts(self, q: np.ndarray, qdot: np.ndarray) -> Contacts:
+        """Forces and J^T F at (q, qdot), in new arrays."""
+        self.torque(q, qdot)
+        return Contacts(tips=self._tips_F.copy(), palm=self._palm_F.copy(),
+                        tau=self._tau.copy())
+
+    def torque(self, q: np.ndarray, qdot: np.ndarray) -> np.ndarray:
+        """J^T F at (q, qdot) into a reused buffer (the plant's sub-step hook)."""
+        m, d = self.model, self.data
+        tree.forward(m.dh, m.parent, m.pre, m.tip_parent, m.tip_tool, q, d.axes, d.frames,
+                     d.tips)
+        self._tips_F[:] = 0.0
+        self._palm_F[:] = 0.0
+        self._tau[:] = 0.0
+        _contacts(d.axes, d.frames, d.tips, m.ancestor, self.palm_ancestor, self.palm_offset,
+                  self._flange, qdot, self.has_plane, self.plane_point, self.plane_normal,
+                  self.plane_k, self.plane_c, self.object_k, self.thickness, self._tips_F,
+                  self._palm_F, self._tau)
+        return self._tau
+
+
+@njit(cache=True)
+def _plane_force(p: np.ndarray, v: np.ndarray, point: np.ndarray, normal: np.ndarray,
+                 k: float, c: float, out: np.ndarray) -> None:
+    depth = -(normal[0] * (p[0] - point[0]) + normal[1] * (p[1] - point[1])
+              + normal[2] * (p[2] - point[2]))
+    if depth <= 0.0:
+        return
+    magnitude = k * depth - c * (normal[0] * v[0] + normal[1] * v[1] + normal[2] * v[2])
+    if magnitude > 0.0:
+        for i in range(3):
+            out[i] += magnitude * normal[i]
+
+
+@njit(cache=True)
+def _slab_push(y: np.ndarray, s: float, half: float) -> float:
+    """Net push along n on the slab at mid-plane s: fingers 1, 2 push -n, the thumb +n."""
+    return (max(0.0, s + half - y[0]) + max(0.0, s + half - y[1])
+            - max(0.0, y[2] - (s - half)))
+
+
+@njit(cache=True)
+def _object_forces(tips: np.ndarray, n: np.ndarray, k: float, w: float,
+                   out: np.ndarray) -> None:
+    """The massless slab's contact forces on the fingertips (added to out)."""
+    y = np.empty(3)
+    for i in range(3):
+        y[i] = tips[i, 0] * n[0] + tips[i, 1] * n[1] + tips[i, 2] * n[2]
+    half = 0.5 * w
+    lo, hi = min(y[0], y[1], y[2]) - w, max(y[0], y[1], y[2]) + w
+    if _slab_push(y, lo, half) >= 0.0 or _slab_push(y, hi, half) <= 0.0:
+        return  # no squeeze: the fingers and the thumb do not both touch it
+    for _ in range(60):  # bisection: f is non-decreasing in s
+        mid = 0.5 * (lo + hi)
+        if _slab_push(y, mid, half) > 0.0:
+            hi = mid
+        else:
+            lo = mid
+    s = 0.5 * (lo + hi)
+    for i in range(2):
+        depth = s + half - y[i]
+        if depth > 0.0:
+            for a in range(3):
+                out[i, a] += k * depth * n[a]
+    depth = y[2] - (s - half)
+    if depth > 0.0:
+        for a in range(3):
+            out[2, a] -= k * depth * n[a]
+
+
+@njit(cache=True)
+def _add_jt_f(axes: np.ndarray, ancestor: np.ndarray, k: int, p: np.ndarray, F: np.ndarray,
+              tau: np.ndarray) -> None:
+    """tau += J_p^T F for a point p on task point k's branch: (z_j x (p - o_j)) . F."""
+    for j in range(axes.shape[0]):
+        if ancestor[k, j]:
+            zx, zy, zz = axes[j, 0, 2], axes[j, 1, 2], axes[j, 2, 2]
+            rx, ry, rz = p[0] - axes[j, 0, 3], p[1] - axes[j, 1, 3], p[2] - axes[j, 2, 3]
+            tau[j] += ((zy * rz - zz * ry) * F[0] + (zz * rx - zx * rz) * F[1]
+                       + (zx * ry - zy * rx) * F[2])
+
+
+@njit(cache=True)
+def _point_velocity(axes: np.ndarray, ancestor: np.ndarray, k: int, p: np.ndarray,
+                    qdot: np.ndarray) -> np.ndarray:
+    v = np.zeros(3)
+    for j in range(axes.shape[0]):
+        if ancestor[k, j]:
+            zx, zy, zz = axes[j, 0, 2], axes[j, 1, 2], axes[j, 2, 2]
+            rx, ry, rz = p[0] - axes[j, 0, 3], p[1] - axes[j, 1, 3], p[2] - axes[j, 2, 3]
+            v[0] += (zy * rz - zz * ry) * qdot[j]
+            v[1] += (zz * rx - zx * rz) * qdot[j]
+            v[2] += (zx * ry - zy * rx) * qdot[j]
+    return v
+
+
+@njit(cache=True)
+def _contacts(axes: np.ndarray, frames: np.ndarray, tips4: np.ndarray, ancestor: np.ndarray,
+              palm_ancestor: np.ndarray, palm_offset: np.ndarray, flange: int,
+              qdot: np.ndarray, has_plane: bool, point: np.ndarray, normal: np.ndarray,
+              k_plane: float, c_plane: float, k_object: float, thickness: float,
+              F_tips: np.ndarray, F_palm: np.ndarray, tau: np.ndarray) -> None:
+    tips = np.empty((3, 3))
+    for i in range(3):
+        for a in range(3):
+            tips[i, a] = tips4[i, a, 3]
+    F = frames[flange]
+    palm = np.empty(3)
+    for a in range(3):
+        palm[a] = (F[a, 0] * palm_offset[0, 3] + F[a, 1] * palm_offset[1, 3]
+                   + F[a, 2] * palm_offset[2, 3] + F[a, 3])
+    if has_plane:
+        for i in range(3):
+            v = _point_velocity(axes, ancestor, i, tips[i], qdot)
+            _plane_force(tips[i], v, point, normal, k_plane, c_plane, F_tips[i])
+        v = _point_velocity(axes, palm_ancestor, 0, palm, qdot)
+        _plane_force(palm, v, point, normal, k_plane, c_plane, F_palm)
+    if k_object > 0.0:
+        n = np.empty(3)
+        for a in range(3):
+            n[a] = F[a, 1]  # the palm's y axis (palm_offset is a pure translation)
+        _object_forces(tips, n, k_object, thickness, F_tips)
+    for i in range(3):
+        _add_jt_f(axes, ancestor, i, tips[i], F_tips[i], tau)
+    _add_jt_f(axes, palm_ancestor, 0, palm, F_palm, tau)
