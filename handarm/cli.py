@@ -14,7 +14,7 @@ from handarm.config import ConfigError
 from handarm.protocol.session import SessionError
 
 COMMAND_MODULES = ("handarm.sim.cli", "handarm.sim.bench", "handarm.servo_emulator.cli",
-                   "handarm.deploy.router")
+                   "handarm.servo_emulator.bench", "handarm.deploy.router")
 
 
 def parser() -> argparse.ArgumentParser:
@@ -37,7 +37,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     try:
         return int(args.func(args))
-    except (ConfigError, SessionError, ValueError, KeyError, FileNotFoundError) as exc:
+    except (ConfigError, SessionError, ValueError, KeyError, FileNotFoundError,
+            RuntimeError) as exc:
         message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
         print(f"handarm: error: {message}", file=sys.stderr)
         return 2
