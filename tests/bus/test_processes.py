@@ -1,0 +1,91 @@
+"""The router and emulator processes: clean stops on SIGINT/SIGTERM, clear config errors."""
+
+from __future__ import annotations
+
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+
+from handarm.protocol import keys, session
+
+HANDARM = [sys.executable, "-m", "handarm.cli"]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def wait_listening(port: int, timeout: float = 30.0) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        try:
+            socket.create_connection(("127.0.0.1", port), 0.2).close()
+            return
+        except OSError:
+            time.sleep(0.05)
+    raise AssertionError(f"nothing listens on {port} after {timeout} s")
+
+
+def stop(proc: subprocess.Popen, sig: int) -> tuple[int, float]:
+    t0 = time.monotonic()
+    proc.send_signal(sig)
+    try:
+        code = proc.wait(15)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    return code, time.monotonic() - t0
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_router_and_emulator_stop_cleanly_on_signals(sig: int) -> None:
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    router = subprocess.Popen([*HANDARM, "router", "--listen", endpoint],
+                              stderr=subprocess.PIPE, text=True)
+    emulator = None
+    try:
+        wait_listening(port)
+        emulator = subprocess.Popen([*HANDARM, "emulator", "--connect", endpoint],
+                                    stderr=subprocess.PIPE, text=True)
+        # Up when its liveliness token is visible on the bus.
+        with session.open_session(session.make_config("client", [endpoint])) as zs:
+            alive = keys.key("default", keys.stream("ctrl/{controller}/alive"), "puma")
+            deadline = time.monotonic() + 60
+            seen = False
+            while not seen and time.monotonic() < deadline:
+                seen = any(True for _ in zs.liveliness().get(alive, timeout=1.0))
+            assert seen, "the emulator's liveliness token never appeared"
+        code, took = stop(emulator, sig)
+        log = emulator.stderr.read()
+        assert code == 0, log
+        assert took < 5.0
+        assert "stopping after" in log and "Traceback" not in log
+        code, took = stop(router, sig)
+        assert code == 0 and took < 5.0
+    finally:
+        for p in (emulator, router):
+            if p is not None and p.poll() is None:
+                p.kill()
+                p.wait()
+
+
+def test_a_bad_emulator_config_names_the_field() -> None:
+    proc = subprocess.run([*HANDARM, "emulator", "--set", "emulator.watchdog_s=0.5"],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert "watchdog_s" in proc.stderr and "never be off" in proc.stderr
+
+
+def test_an_unreachable_router_is_a_clear_error() -> None:
+    proc = subprocess.run([*HANDARM, "emulator", "--connect", f"tcp/127.0.0.1:{free_port()}"],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert "cannot open the zenoh session" in proc.stderr
