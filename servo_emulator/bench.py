@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import subprocess
 import sys
 import time
@@ -22,28 +21,12 @@ from typing import Any
 import numpy as np
 
 from handarm.console import ProgressLine, table
+from handarm.net import free_port, wait_listening
 from handarm.protocol import keys, session
 from handarm.protocol import messages as msg
 from handarm.protocol.codec import DecodeStats, Encoder
 
 DEPLOYMENT = "bench"
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def wait_port(port: int, timeout: float) -> None:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        try:
-            socket.create_connection(("127.0.0.1", port), 0.2).close()
-            return
-        except OSError:
-            time.sleep(0.05)
-    raise RuntimeError(f"router did not listen on port {port} within {timeout:.0f} s")
 
 
 def cpu_seconds(pid: int) -> float:
@@ -135,7 +118,7 @@ def measure(duration: float, trials: int, progress: ProgressLine | None) -> dict
     router = subprocess.Popen([*exe, "router", "--listen", endpoint], **quiet)
     emulator = None
     try:
-        wait_port(port, 30)
+        wait_listening(port, 30)
         emulator = subprocess.Popen([*exe, "emulator", "--connect", endpoint, "--set",
                                      f"bus.deployment={DEPLOYMENT}"], **quiet)
         with session.open_session(session.make_config("client", [endpoint])) as zs:

@@ -3,33 +3,16 @@
 from __future__ import annotations
 
 import signal
-import socket
 import subprocess
 import sys
 import time
 
 import pytest
 
+from handarm.net import free_port, wait_listening
 from handarm.protocol import keys, session
 
 HANDARM = [sys.executable, "-m", "handarm.cli"]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def wait_listening(port: int, timeout: float = 30.0) -> None:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        try:
-            socket.create_connection(("127.0.0.1", port), 0.2).close()
-            return
-        except OSError:
-            time.sleep(0.05)
-    raise AssertionError(f"nothing listens on {port} after {timeout} s")
 
 
 def stop(proc: subprocess.Popen, sig: int) -> tuple[int, float]:
@@ -52,7 +35,7 @@ def test_router_and_emulator_stop_cleanly_on_signals(sig: int) -> None:
                               stderr=subprocess.PIPE, text=True)
     emulator = None
     try:
-        wait_listening(port)
+        wait_listening(port, 30.0)
         emulator = subprocess.Popen([*HANDARM, "emulator", "--connect", endpoint],
                                     stderr=subprocess.PIPE, text=True)
         # Up when its liveliness token is visible on the bus.
