@@ -125,3 +125,23 @@ def wildcard(deployment: str, s: Stream) -> str:
     """A key expression matching every concrete key of a stream."""
     rel = s.key.replace("{controller}", "*").replace("{role}", "*")
     return f"{prefix(deployment)}/{rel}"
+
+
+def publications(deployment: str, role: str) -> tuple[str, ...]:
+    """Key expressions `role` may publish on (the access-control rules derive from this)."""
+    if role not in ROLES:
+        raise ValueError(f"unknown role {role!r}; roles: {', '.join(ROLES)}")
+    out = []
+    for s in STREAMS:
+        if s.publisher == role:
+            out.append(wildcard(deployment, s))
+        elif s.publisher == "*":  # each process publishes its own token only
+            out.append(key(deployment, s, role=role))
+    return tuple(out)
+
+
+def subscriptions(deployment: str, role: str) -> tuple[str, ...]:
+    """Key expressions `role` subscribes to (the recorder's list derives from this)."""
+    if role not in ROLES:
+        raise ValueError(f"unknown role {role!r}; roles: {', '.join(ROLES)}")
+    return tuple(wildcard(deployment, s) for s in STREAMS if role in s.subscribers)
