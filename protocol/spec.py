@@ -266,7 +266,10 @@ and does nothing), running every servo tick up to it and publishing the states o
 ControllerState per controller, with `tick` = the requested tick, and the sensor sample). Every
 period (set-point period, watchdog) then counts in ticks, not wall time. A lockstep client:
 publish `Tick{tick: n}`, wait for the states of tick n from every controller, send its
-set-points, then publish `Tick{tick: n + 1}`.
+set-points, then publish `Tick{tick: n + 1}`. In lockstep the emulator publishes everything
+with congestion control BLOCK (nothing it sends is dropped: a client waiting for the states of
+a tick would otherwise wait forever); a lockstep client should publish its set-points with
+BLOCK too, and send at most a few per tick.
 """
 
 CLIENT = """\

@@ -14,6 +14,7 @@ exactly to the tick number each clock/tick message gives.
 
 from __future__ import annotations
 
+import dataclasses
 import gc
 import logging
 import time
@@ -26,7 +27,7 @@ import zenoh
 from handarm.config import Config
 from handarm.protocol import keys, session
 from handarm.protocol import messages as msg
-from handarm.protocol.codec import DecodeStats, Encoder, ProtocolError
+from handarm.protocol.codec import DecodeStats, Encoder
 from handarm.signals import StopFlag
 
 from .hardware import JOINTS, Hardware, TickResult
@@ -63,6 +64,13 @@ class Emulator:
         self.bus = self._declare()
         self._truth_q = np.zeros(15)
 
+    def _publisher(self, stream: keys.Stream, key_expr: str) -> zenoh.Publisher:
+        """A publisher with the stream's QoS; in lockstep nothing may be dropped (BLOCK)."""
+        if self.lockstep:
+            stream = dataclasses.replace(stream, qos=dataclasses.replace(stream.qos,
+                                                                         congestion="BLOCK"))
+        return session.declare_publisher(self.session, stream, key_expr)
+
     def _declare(self) -> _Bus:
         d, s, b = self.cfg.bus.deployment, self.session, _Bus()
         st = {name: keys.stream(name) for name in (
@@ -70,11 +78,10 @@ class Emulator:
             "ctrl/{controller}/command", "ctrl/{controller}/alive")}
         for c in msg.CONTROLLERS:
             n = msg.CONTROLLER_JOINTS[c]
-            b.state[c] = session.declare_publisher(
-                s, st["ctrl/{controller}/state"], keys.key(d, st["ctrl/{controller}/state"], c))
-            b.status[c] = session.declare_publisher(
-                s, st["ctrl/{controller}/status"], keys.key(d, st["ctrl/{controller}/status"],
-                                                            c))
+            b.state[c] = self._publisher(st["ctrl/{controller}/state"],
+                                         keys.key(d, st["ctrl/{controller}/state"], c))
+            b.status[c] = self._publisher(st["ctrl/{controller}/status"],
+                                          keys.key(d, st["ctrl/{controller}/status"], c))
             b.setpoint[c] = session.declare_subscriber(
                 s, st["ctrl/{controller}/setpoint"],
                 keys.key(d, st["ctrl/{controller}/setpoint"], c))
@@ -86,8 +93,8 @@ class Emulator:
             b.tokens.append(session.declare_token(
                 s, keys.key(d, st["ctrl/{controller}/alive"], c)))
         sensors, truth = keys.stream("sensors/raw"), keys.stream("truth")
-        b.sensors = session.declare_publisher(s, sensors, keys.key(d, sensors))
-        b.truth = session.declare_publisher(s, truth, keys.key(d, truth))
+        b.sensors = self._publisher(sensors, keys.key(d, sensors))
+        b.truth = self._publisher(truth, keys.key(d, truth))
         b.enc_sensors = Encoder(msg.SENSOR_SAMPLE, SENDER)
         b.enc_truth = Encoder(msg.TRUTH, SENDER)
         if self.lockstep:
@@ -101,26 +108,21 @@ class Emulator:
 
     def _read(self) -> None:
         for c in msg.CONTROLLERS:
-            stats, n = self.stats[c], msg.CONTROLLER_JOINTS[c]
+            stats, n, counters = self.stats[c], msg.CONTROLLER_JOINTS[c], \
+                self.hw.controllers[c].counters
             while (sample := self.bus.command[c].try_recv()) is not None:
-                try:
-                    m = stats.decode(msg.CONTROLLER_COMMAND, sample.payload.to_bytes())
-                except ProtocolError:
-                    continue
-                if m["controller"] == c:
-                    accepted = self.hw.command(c, m["command"])
-                    self.log.info("%s: command %s (%s) %s", c, m["command"], m["reason"],
-                                  "accepted" if accepted else "refused")
+                m = stats.decode(msg.CONTROLLER_COMMAND, sample.payload.to_bytes())
+                if m is None or m["controller"] != c:
+                    continue  # refused (counted in stats)
+                accepted = self.hw.command(c, m["command"])
+                self.log.info("%s: command %s (%s) %s", c, m["command"], m["reason"],
+                              "accepted" if accepted else "refused")
             while (sample := self.bus.setpoint[c].try_recv()) is not None:
                 rx = time.monotonic_ns()
-                try:
-                    m = stats.decode(msg.SETPOINT, sample.payload.to_bytes(), joints=n)
-                except ProtocolError:
-                    self.hw.controllers[c].counters.received += 1
-                    self.hw.controllers[c].counters.rejected_invalid += 1
-                    continue
-                if m["controller"] != c:
-                    self.hw.controllers[c].counters.rejected_invalid += 1
+                m = stats.decode(msg.SETPOINT, sample.payload.to_bytes(), joints=n)
+                if m is None or m["controller"] != c:
+                    counters.received += 1
+                    counters.rejected_invalid += 1
                     continue
                 self.hw.setpoint(c, m, rx)
 
@@ -193,12 +195,11 @@ class Emulator:
             sample = self._recv(stop)
             if sample is None:
                 continue
-            try:
-                target = stats.decode(msg.TICK, sample.payload.to_bytes())["tick"]
-            except ProtocolError as e:
-                self.log.warning("clock/tick refused: %s", e)
+            m = stats.decode(msg.TICK, sample.payload.to_bytes())
+            if m is None:
+                self.log.warning("clock/tick refused: %s", stats.last_error)
                 continue
-            while self.hw.tick_count < target and not stop.is_set():
+            while self.hw.tick_count < m["tick"] and not stop.is_set():
                 self.step()
 
     def _recv(self, stop: StopFlag) -> Any:

@@ -145,8 +145,12 @@ def test_liveliness_token(clients: tuple[zenoh.Session, zenoh.Session]) -> None:
     key = keys.key(DEPLOYMENT, keys.stream("ctrl/{controller}/alive"), controller="hand_b")
     token = zs.declare_token(a, key)
     try:
-        replies = list(b.liveliness().get(key, timeout=2.0))
-        assert [str(r.ok.key_expr) for r in replies if r.ok is not None] == [key]
+        # The declaration reaches the router asynchronously: ask until it answers (<= 10 s).
+        deadline, found = time.monotonic() + 10.0, []
+        while not found and time.monotonic() < deadline:
+            replies = b.liveliness().get(key, timeout=1.0)
+            found = [str(r.ok.key_expr) for r in replies if r.ok is not None]
+        assert found == [key]
     finally:
         token.undeclare()
     with pytest.raises(ValueError, match="liveliness"):

@@ -1,0 +1,625 @@
+"""Fixtures for the bus tests: a router process, lockstep emulator processes, a lockstep client.
+
+The client speaks only the protocol (protocol/SPEC.md through `keys`, `codec`, `session`): it
+never imports the emulator. Every process started here is stopped in a fixture teardown, every
+session is closed; ports are found fresh (bound to port 0, released, then used).
+
+    def test_x(emulator: EmulatorLauncher) -> None:
+        bus = emulator("emulator.held_object=false")  # a fresh emulator (at tick 1), a client
+        hold = bus.start_running(["puma"])["puma"]     # first set-point = hold_q: RUNNING
+        states = bus.step({"puma": (hold, None)})      # set-points, Tick{k}, the states of k
+        status = bus.counters("puma", bus.hold_setpoints)  # the next periodic status
+
+Every message is decoded with the codec; a message that does not decode fails the test's
+teardown (the emulator must only publish what SPEC.md allows).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+import uuid
+import warnings
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import msgpack
+import numpy as np
+import pytest
+import zenoh
+
+from handarm.net import free_port, wait_listening
+from handarm.protocol import codec, keys, session
+from handarm.protocol import messages as msg
+
+# -X faulthandler: a process that ignores SIGTERM gets SIGABRT, which dumps every thread's
+# Python stack into its log before it is killed (see Process.stop)
+HANDARM = [sys.executable, "-X", "faulthandler", "-m", "handarm.cli"]
+CONTROLLERS: tuple[str, ...] = msg.CONTROLLERS
+JOINTS: dict[str, int] = dict(msg.CONTROLLER_JOINTS)
+SENDER = "servo_comm/pytest"
+START_TIMEOUT_S = 30.0  # emulator start (imports, numba cache): ~1-3 s, much more on a busy CI
+MESSAGE_TIMEOUT_S = 10.0  # one tick's messages; in practice well under a millisecond
+LOSS_GRACE_S = 0.25  # a state missing this long after its tick's other messages: lost
+
+STATE = keys.stream("ctrl/{controller}/state")
+STATUS = keys.stream("ctrl/{controller}/status")
+SETPOINT = keys.stream("ctrl/{controller}/setpoint")
+COMMAND = keys.stream("ctrl/{controller}/command")
+PROC_ALIVE = keys.stream("proc/{role}/alive")
+SENSORS = keys.stream("sensors/raw")
+TRUTH = keys.stream("truth")
+TICK = keys.stream("clock/tick")
+
+# The test client's own transmit queue: zenoh's default holds 2 batches per priority and drops
+# a DROP message after 1 ms of a full queue; an express message is a batch of its own, so a
+# tick's few set-points could be dropped whenever this process is descheduled for a millisecond.
+# A deeper queue and a longer wait at OUR end only (the emulator's and the router's are theirs).
+CLIENT_TX = {"transport/link/tx/queue/size/real_time": 16,
+             "transport/link/tx/queue/congestion_control/drop/wait_before_drop": 20000}
+
+Message = dict[str, Any]
+Setpoints = Mapping[str, tuple[np.ndarray, np.ndarray | None]]
+
+
+class BusError(AssertionError):
+    """The bus did not deliver what the protocol promises (with the emulator's log tail)."""
+
+
+# ---------------------------------------------------------------------------------------------
+# Processes
+
+
+class Process:
+    """A handarm subprocess whose output goes to a log file; `stop` always reaps it."""
+
+    def __init__(self, args: Sequence[str], log_path: Path) -> None:
+        self.args = list(args)
+        self.log_path = log_path
+        self._log = open(log_path, "wb")  # noqa: SIM115 - closed in stop()
+        try:
+            self.proc = subprocess.Popen([*HANDARM, *self.args], stdin=subprocess.DEVNULL,
+                                         stdout=self._log, stderr=subprocess.STDOUT)
+        except BaseException:
+            self._log.close()
+            raise
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def log_tail(self, lines: int = 60) -> str:
+        try:
+            text = self.log_path.read_text(encoding="utf-8", errors="replace")
+        except OSError:
+            return "(no log)"
+        return "\n".join(text.splitlines()[-lines:])
+
+    def stop(self, timeout: float = 5.0) -> int:
+        """SIGTERM, wait; if it does not stop, SIGABRT (its stacks go to the log), then SIGKILL.
+        Returns the exit code."""
+        try:
+            if self.proc.poll() is None:
+                self.proc.terminate()
+                try:
+                    self.proc.wait(timeout)
+                except subprocess.TimeoutExpired:
+                    self.proc.send_signal(signal.SIGABRT)
+                    try:
+                        self.proc.wait(5.0)
+                    except subprocess.TimeoutExpired:
+                        self.proc.kill()
+                        self.proc.wait(timeout)
+            return int(self.proc.returncode)
+        finally:
+            self._log.close()
+
+
+# ---------------------------------------------------------------------------------------------
+# The lockstep client
+
+
+def _controller_of(key_expr: object) -> str:
+    """`handarm/<deployment>/ctrl/<controller>/<what>` -> controller."""
+    return str(key_expr).split("/")[-2]
+
+
+class LockstepClient:
+    """A servo_comm-like client of one deployment that also plays the lockstep clock.
+
+    Receives (decoded with the codec, in background threads blocked in `recv`) every state,
+    status, sensor sample and truth message; drives the emulator tick by tick: `step` sends the
+    tick's set-points, then Tick{k}, then waits for the three ControllerStates of tick k.
+    """
+
+    def __init__(self, zsession: zenoh.Session, deployment: str,
+                 process: Process | None = None) -> None:
+        self.session = zsession
+        self.deployment = deployment
+        self.process = process
+        self.epoch = codec.new_epoch()
+        self.ticks = 0  # the last tick requested and completed
+        self.running: set[str] = set()  # controllers started by start_running
+        self.last_setpoint: dict[str, np.ndarray] = {}  # last q sent (Encoder-numbered)
+        self.lost_ticks: list[int] = []  # ticks whose states did not all come (dropped)
+        self.decode_errors: list[str] = []
+        self._cv = threading.Condition()
+        self.states: dict[str, dict[int, Message]] = {c: {} for c in CONTROLLERS}
+        self.statuses: dict[str, list[Message]] = {c: [] for c in CONTROLLERS}
+        self.sensors: dict[int, Message] = {}
+        self.truth: dict[int, Message] = {}
+        d = deployment
+        self._subs = [
+            (session.declare_subscriber(zsession, STATE, keys.wildcard(d, STATE)),
+             self._on_state),
+            (session.declare_subscriber(zsession, STATUS, keys.wildcard(d, STATUS)),
+             self._on_status),
+            (session.declare_subscriber(zsession, SENSORS, keys.key(d, SENSORS)),
+             self._on_sensors),
+            (session.declare_subscriber(zsession, TRUTH, keys.key(d, TRUTH)), self._on_truth),
+        ]
+        self._alive = zsession.liveliness().declare_subscriber(
+            keys.key(d, PROC_ALIVE, role="emulator"), zenoh.handlers.FifoChannel(16),
+            history=True)
+        self._tick_pub = session.declare_publisher(zsession, TICK, keys.key(d, TICK))
+        self._tick_enc = codec.Encoder(msg.TICK, "clock/pytest", validate=True)
+        self._sp_pub = {c: session.declare_publisher(zsession, SETPOINT, keys.key(d, SETPOINT, c))
+                        for c in CONTROLLERS}
+        self.sp_enc = {c: codec.Encoder(msg.SETPOINT, SENDER, epoch=self.epoch, joints=JOINTS[c],
+                                        validate=True) for c in CONTROLLERS}
+        self._cmd_pub = {c: session.declare_publisher(zsession, COMMAND, keys.key(d, COMMAND, c))
+                         for c in CONTROLLERS}
+        self._cmd_enc = {c: codec.Encoder(msg.CONTROLLER_COMMAND, SENDER, validate=True)
+                         for c in CONTROLLERS}
+        self._threads = [threading.Thread(target=self._drain, args=(sub, handler), daemon=True,
+                                          name=f"drain-{i}")
+                         for i, (sub, handler) in enumerate(self._subs)]
+        for t in self._threads:
+            t.start()
+
+    # ----------------------------------------------------------------- reception
+
+    def _drain(self, sub: zenoh.Subscriber[Any], handler: Callable[[Any], None]) -> None:
+        while True:
+            try:
+                sample = sub.recv()
+            except Exception:  # the session was closed: the channel is closed and empty
+                return
+            try:
+                handler(sample)
+            except Exception as e:  # a ProtocolError (or worse): recorded, and draining goes on
+                with self._cv:
+                    self.decode_errors.append(f"{sample.key_expr}: {type(e).__name__}: {e}")
+
+    def _on_state(self, sample: Any) -> None:
+        c = _controller_of(sample.key_expr)
+        m = codec.decode(msg.CONTROLLER_STATE, sample.payload.to_bytes(), joints=JOINTS[c])
+        with self._cv:
+            self.states[c][m["tick"]] = m
+            self._cv.notify_all()
+
+    def _on_status(self, sample: Any) -> None:
+        c = _controller_of(sample.key_expr)
+        m = codec.decode(msg.CONTROLLER_STATUS, sample.payload.to_bytes(), joints=JOINTS[c])
+        with self._cv:
+            self.statuses[c].append(m)
+            self._cv.notify_all()
+
+    def _on_sensors(self, sample: Any) -> None:
+        m = codec.decode(msg.SENSOR_SAMPLE, sample.payload.to_bytes())
+        with self._cv:
+            self.sensors[m["tick"]] = m
+            self._cv.notify_all()
+
+    def _on_truth(self, sample: Any) -> None:
+        m = codec.decode(msg.TRUTH, sample.payload.to_bytes())
+        with self._cv:
+            self.truth[m["tick"]] = m
+            self._cv.notify_all()
+
+    def _wait(self, what: str, ready: Callable[[], Any],
+              timeout: float = MESSAGE_TIMEOUT_S) -> Any:
+        """Wait (real time) until `ready()` returns something truthy; returns it."""
+        end = time.monotonic() + timeout
+        with self._cv:
+            while True:
+                result = ready()
+                if result:
+                    return result
+                left = end - time.monotonic()
+                if left <= 0:
+                    raise BusError(f"{self.deployment}: timed out waiting for {what}"
+                                   + self._log_tail())
+                if self.process is not None and not self.process.alive():
+                    raise BusError(f"{self.deployment}: the emulator exited while waiting for "
+                                   f"{what}" + self._log_tail())
+                self._cv.wait(min(left, 0.2))
+
+    def _log_tail(self) -> str:
+        if self.process is None:
+            return ""
+        state = "running" if self.process.alive() else f"exited {self.process.proc.returncode}"
+        return f"\nemulator ({state}) log:\n{self.process.log_tail()}"
+
+    # ----------------------------------------------------------------- start-up
+
+    def wait_emulator(self, timeout: float = START_TIMEOUT_S) -> None:
+        """Until the emulator's proc/emulator/alive token is seen (its last declaration), then
+        until it answers Tick{1} (re-sent: an absolute tick is harmless when duplicated)."""
+        end = time.monotonic() + timeout
+        while True:
+            sample = self._alive.try_recv()
+            if sample is not None and sample.kind == zenoh.SampleKind.PUT:
+                break
+            if self.process is not None and not self.process.alive():
+                raise BusError("the emulator exited during start-up" + self._log_tail())
+            if time.monotonic() > end:
+                raise BusError("no emulator liveliness token" + self._log_tail())
+            time.sleep(0.02)
+        while True:
+            self._tick_pub.put(self._tick_enc.encode({"tick": 1}))
+            try:
+                self._wait("the first tick", lambda: self._reached(1), timeout=0.5)
+                break
+            except BusError:
+                if time.monotonic() > end or (self.process and not self.process.alive()):
+                    raise
+        self._await_tick(1)
+        self.ticks = 1
+
+    # ----------------------------------------------------------------- sending
+
+    def send_setpoint(self, controller: str, q: np.ndarray | Sequence[float],
+                      qdot: np.ndarray | Sequence[float] | None = None, *,
+                      seq: int | None = None, epoch: int | None = None,
+                      remember: bool = True) -> int:
+        """Publish one SetPoint (validated by the codec); returns its seq.
+
+        Without `seq` the controller's Encoder numbers it (+1 each) and, with `remember`, it
+        becomes `last_setpoint` (what `hold_setpoints` re-sends: pass False for a set-point
+        meant to be rejected); an explicit `seq` (and `epoch`) is sent as given and changes
+        neither. origin_ns is copied from the controller's latest state, as a servo_comm would.
+        """
+        n = JOINTS[controller]
+        q = np.asarray(q, dtype=float)
+        qd = np.zeros(n) if qdot is None else np.asarray(qdot, dtype=float)
+        fields = {"controller": controller, "q": q, "qdot": qd}
+        origin = self.latest_state(controller)["origin_ns"] if self.states[controller] else None
+        if seq is None and epoch is None:
+            enc = self.sp_enc[controller]
+            payload = enc.encode(fields, origin_ns=origin)
+            seq = enc.seq
+            if remember:
+                self.last_setpoint[controller] = q.copy()
+        else:
+            seq = self.sp_enc[controller].seq + 1 if seq is None else seq
+            header = codec.Header(SENDER, self.epoch if epoch is None else epoch, seq,
+                                  origin_ns=origin)
+            payload = codec.encode(msg.SETPOINT, fields, header, joints=n)
+        self._sp_pub[controller].put(payload)
+        return seq
+
+    def raw_setpoint_map(self, controller: str, q: Sequence[float], qdot: Sequence[float],
+                         seq: int) -> dict[str, Any]:
+        """A SetPoint map built by hand per SPEC.md (header first, then the fields)."""
+        now = time.monotonic_ns()
+        return {"v": msg.SETPOINT.version, "sender": SENDER, "epoch": self.epoch, "seq": seq,
+                "t_ns": now, "origin_ns": now, "controller": controller,
+                "q": [float(x) for x in q], "qdot": [float(x) for x in qdot]}
+
+    def send_raw(self, controller: str, payload: bytes | Mapping[str, Any]) -> None:
+        """Publish bytes (or a map packed with msgpack as is) on ctrl/<c>/setpoint."""
+        if not isinstance(payload, bytes):
+            payload = msgpack.packb(dict(payload), use_bin_type=True)
+        self._sp_pub[controller].put(payload)
+
+    def send_raw_command(self, controller: str, payload: bytes | Mapping[str, Any]) -> None:
+        """Publish bytes (or a map packed with msgpack as is) on ctrl/<c>/command."""
+        if not isinstance(payload, bytes):
+            payload = msgpack.packb(dict(payload), use_bin_type=True)
+        self._cmd_pub[controller].put(payload)
+
+    def command(self, controller: str, command: str, reason: str = "pytest") -> None:
+        self._cmd_pub[controller].put(self._cmd_enc[controller].encode(
+            {"controller": controller, "command": command, "reason": reason}))
+
+    # ----------------------------------------------------------------- the clock
+
+    def _all_states(self, tick: int) -> dict[str, Message] | None:
+        got = {c: self.states[c].get(tick) for c in CONTROLLERS}
+        return got if all(m is not None for m in got.values()) else None  # type: ignore
+
+    def _reached(self, tick: int) -> bool:
+        """Something the emulator published at `tick` (or later) has arrived."""
+        return (any(tick in self.states[c] for c in CONTROLLERS) or tick in self.truth
+                or tick in self.sensors)
+
+    def _await_tick(self, k: int) -> dict[str, Message]:
+        """The states of tick k, once they are all there. The state streams use congestion
+        control DROP (SPEC, QoS), and the emulator publishes a tick's three states and its
+        sensor sample back to back: now and then one is lost. Once the emulator has evidently
+        completed tick k (any of its messages of tick k arrived) and a state is still missing
+        after LOSS_GRACE_S, the tick counts in `lost_ticks` and only the states that came are
+        returned (a late one is still stored when it comes)."""
+        try:
+            return self._wait(f"the states of tick {k}", lambda: self._all_states(k),
+                              LOSS_GRACE_S)
+        except BusError:
+            if self.process is not None and not self.process.alive():
+                raise
+        try:
+            self._wait(f"any message of tick {k}", lambda: self._reached(k))
+            return self._wait(f"the states of tick {k}", lambda: self._all_states(k),
+                              LOSS_GRACE_S)
+        except BusError as e:
+            if not self._reached(k):
+                raise BusError(f"{e}\n{self._inventory(k)}") from None
+        with self._cv:
+            self.lost_ticks.append(k)
+            return {c: self.states[c][k] for c in CONTROLLERS if k in self.states[c]}
+
+    def _inventory(self, k: int) -> str:
+        with self._cv:
+            have = {c: sorted(self.states[c])[-3:] for c in CONTROLLERS}
+            return (f"tick {k}: states {[c for c in CONTROLLERS if k in self.states[c]]}, "
+                    f"sensors {k in self.sensors}, truth {k in self.truth}; last states {have}"
+                    f", last sensors {sorted(self.sensors)[-3:]}, truth {sorted(self.truth)[-3:]}")
+
+    def step(self, setpoints: Setpoints | None = None) -> dict[str, Message]:
+        """Send `setpoints` ({controller: (q, qdot or None)}), then the next tick; returns the
+        states of that tick (all three unless one was lost: see `_await_tick`)."""
+        for c, (q, qd) in (setpoints or {}).items():
+            self.send_setpoint(c, q, qd)
+        return self.tick()
+
+    def hold_setpoints(self) -> dict[str, tuple[np.ndarray, None]]:
+        """Each running controller's last set-point again (qdot 0): keeps the watchdogs fed."""
+        return {c: (self.last_setpoint[c], None) for c in sorted(self.running)}
+
+    def tick(self, n: int = 1) -> dict[str, Message]:
+        """Advance n ticks ONE AT A TIME (each waits for its states); the last tick's states."""
+        states: dict[str, Message] = {}
+        for _ in range(n):
+            k = self.ticks + 1
+            self._tick_pub.put(self._tick_enc.encode({"tick": k}))
+            states = self._await_tick(k)
+            self.ticks = k
+        return states
+
+    def advance(self, n: int, chunk: int = 5) -> dict[str, Message]:
+        """Advance n ticks, up to `chunk` per Tick message (for idle stretches: no set-points
+        in between), waiting for the end of each chunk; the last tick's states."""
+        target = self.ticks + n
+        states: dict[str, Message] = {}
+        while self.ticks < target:
+            k = min(self.ticks + chunk, target)
+            self._tick_pub.put(self._tick_enc.encode({"tick": k}))
+            states = self._await_tick(k)
+            self.ticks = k
+        return states
+
+    # ----------------------------------------------------------------- reading
+
+    def state(self, controller: str, tick: int) -> Message | None:
+        """The controller's state of `tick`, or None if it never came (lost)."""
+        with self._cv:
+            return self.states[controller].get(tick)
+
+    def latest_state(self, controller: str) -> Message:
+        with self._cv:
+            return self.states[controller][max(self.states[controller])]
+
+    def series(self, controller: str, field: str, first: int, last: int
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """(ticks, values): `field` of the states of ticks first..last that came."""
+        with self._cv:
+            got = [k for k in range(first, last + 1) if k in self.states[controller]]
+            return np.array(got, dtype=np.int64), np.array(
+                [self.states[controller][k][field] for k in got])
+
+    def system(self, tick: int, field: str = "q") -> np.ndarray | None:
+        """`field` of the 15 joints (puma, hand_a, hand_b) at `tick`; None unless all came."""
+        with self._cv:
+            got = [self.states[c].get(tick) for c in CONTROLLERS]
+        if any(m is None for m in got):
+            return None
+        return np.concatenate([m[field] for m in got if m is not None])
+
+    def system_series(self, first: int, last: int, field: str = "q"
+                      ) -> tuple[np.ndarray, np.ndarray]:
+        """(ticks, (n, 15) values) of the ticks first..last whose three states came."""
+        ticks, rows = [], []
+        for k in range(first, last + 1):
+            row = self.system(k, field)
+            if row is not None:
+                ticks.append(k)
+                rows.append(row)
+        return np.array(ticks, dtype=np.int64), np.array(rows)
+
+    def latest_status(self, controller: str) -> Message:
+        with self._cv:
+            return self.statuses[controller][-1]
+
+    def wait_status(self, controller: str, predicate: Callable[[Message], bool],
+                    timeout: float = MESSAGE_TIMEOUT_S, since: int = 0) -> Message:
+        """The first status (with tick >= since) that satisfies `predicate` (real-time wait:
+        statuses travel on another priority than the states and may come a little later)."""
+        def found() -> Message | None:
+            for s in self.statuses[controller]:
+                if s["tick"] >= since and predicate(s):
+                    return s
+            return None
+        return self._wait(f"a matching {controller} status", found, timeout)
+
+    def find_status(self, controller: str, predicate: Callable[[Message], bool],
+                    since: int = 0) -> Message | None:
+        """The first status so far (tick >= since) that satisfies `predicate`, or None."""
+        with self._cv:
+            for s in self.statuses[controller]:
+                if s["tick"] >= since and predicate(s):
+                    return s
+        return None
+
+    def counters(self, controller: str, setpoints: Callable[[], Setpoints] | None = None
+                 ) -> Message:
+        """A status that counts everything sent so far: steps to the next periodic status
+        (10 Hz: every 100 ticks; `setpoints()` gives each tick's set-points to keep the
+        watchdog fed) and returns it."""
+        target = self.ticks + 1
+        period = 100
+        target = ((target + period - 1) // period) * period
+        while self.ticks < target:
+            self.step(setpoints() if setpoints else None)
+        return self.wait_status(controller, lambda s: s["tick"] == target, since=target)
+
+    def settle(self) -> None:
+        """Give the sensor sample and the truth of the last tick (other lanes than the states)
+        up to LOSS_GRACE_S to come; after it, a missing one counts as lost."""
+        k = self.ticks
+        with contextlib.suppress(BusError):
+            self._wait("the last truth and sensor sample",
+                       lambda: k in self.truth and k in self.sensors, LOSS_GRACE_S)
+
+    def hold_q(self, controller: str) -> np.ndarray:
+        return np.asarray(self.latest_status(controller)["hold_q"], dtype=float)
+
+    def start_running(self, controllers: Sequence[str]) -> dict[str, np.ndarray]:
+        """From READY: send each controller's first set-point q = hold_q (exactly as published),
+        qdot = 0, with the next tick; returns the hold_q's. The controllers are RUNNING after it
+        (and their watchdogs run: keep sending, e.g. `step(hold_setpoints())`).
+
+        Mind the bursts: every set-point is an express REAL_TIME message with congestion
+        control DROP, and zenoh's default transmit queue (the router's towards the emulator
+        too) holds two batches: with the tick behind them (BLOCK: it waits), two set-points per
+        tick are never dropped, a third one can be."""
+        hold = {}
+        for c in controllers:
+            status = self.wait_status(c, lambda s: s["mode"] == "READY")
+            hold[c] = np.asarray(status["hold_q"], dtype=float)
+        self.step({c: (hold[c], None) for c in controllers})
+        self.running.update(controllers)
+        for c in controllers:  # a mode change: its status comes at once (and is never dropped)
+            self.wait_status(c, lambda s: s["mode"] == "RUNNING", since=self.ticks)
+        return hold
+
+    def close(self) -> None:
+        self.session.close()  # ends the drain threads' recv()
+        for t in self._threads:
+            t.join(5.0)
+
+
+# ---------------------------------------------------------------------------------------------
+# Fixtures
+
+
+@pytest.fixture(scope="module")
+def router(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    """A `handarm router` process on a fresh port (one per test module); yields its endpoint."""
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    logs = tmp_path_factory.mktemp("router")
+    proc = Process(["router", "--listen", endpoint], logs / "router.log")
+    try:
+        try:
+            wait_listening(port, START_TIMEOUT_S)
+        except RuntimeError as e:
+            raise BusError(f"{e}\nrouter log:\n{proc.log_tail()}") from None
+        yield endpoint
+    finally:
+        running = proc.alive()
+        code = proc.stop()
+    if running and code != 0:
+        warn_unclean_stop(proc, code)
+
+
+class UncleanStop(UserWarning):
+    """A process did not exit with 0 on SIGTERM (not this module's subject: see the log)."""
+
+
+def warn_unclean_stop(proc: Process, code: int) -> None:
+    """Shown in pytest's warnings summary, with the stacks faulthandler dumped on SIGABRT.
+    (Seen: handarm/signals.py's StopFlag sets a threading.Event from the signal handler while
+    the main thread is inside Event.wait on the same lock: a self-deadlock now and then.)"""
+    warnings.warn(UncleanStop(f"{' '.join(proc.args[:1])} exited {code} on SIGTERM "
+                              f"(a hang, see its stacks):\n{proc.log_tail()}"), stacklevel=2)
+
+
+class EmulatorLauncher:
+    """Starts lockstep emulators (each in its own deployment) with a client on each."""
+
+    _ids = itertools.count()
+
+    def __init__(self, endpoint: str, logs: Path) -> None:
+        self.endpoint = endpoint
+        self.logs = logs
+        self._running: list[tuple[LockstepClient | None, Process]] = []
+
+    def __call__(self, *overrides: str) -> LockstepClient:
+        deployment = f"emu{os.getpid() % 10000}-{next(self._ids)}-{uuid.uuid4().hex[:6]}"
+        # the client first: its subscriptions exist before the emulator publishes anything
+        zsession = zenoh.open(session.make_config("client", [self.endpoint], extra=CLIENT_TX))
+        client: LockstepClient | None = None
+        proc: Process | None = None
+        try:
+            client = LockstepClient(zsession, deployment)
+            args = ["emulator", "--connect", self.endpoint, "--clock", "lockstep",
+                    "--set", f"bus.deployment={deployment}"]
+            for o in overrides:
+                args += ["--set", o]
+            proc = Process(args, self.logs / f"{deployment}.log")
+            client.process = proc
+            self._running.append((client, proc))
+            client.wait_emulator()
+        except BaseException:
+            if proc is None:
+                if client is not None:
+                    client.close()
+                else:
+                    zsession.close()
+            raise
+        return client
+
+    def close(self) -> None:
+        undecodable: list[str] = []
+        while self._running:
+            client, proc = self._running.pop()
+            running = proc.alive()  # one that died during its test failed that test already
+            try:
+                if client is not None:
+                    client.close()
+                    undecodable += client.decode_errors[:5]
+            finally:
+                code = proc.stop()
+            if running and code != 0:
+                warn_unclean_stop(proc, code)
+        if undecodable:
+            raise BusError("the emulator published messages that do not decode:\n"
+                           + "\n".join(undecodable))
+
+
+@pytest.fixture(scope="module")
+def module_launcher(router: str, tmp_path_factory: pytest.TempPathFactory
+                    ) -> Iterator[EmulatorLauncher]:
+    """Emulators shared by the tests of a module (stopped when the module ends)."""
+    launcher = EmulatorLauncher(router, tmp_path_factory.mktemp("emulators"))
+    try:
+        yield launcher
+    finally:
+        launcher.close()
+
+
+@pytest.fixture
+def emulator(router: str, tmp_path: Path) -> Iterator[EmulatorLauncher]:
+    """`emulator("key=value", ...)`: a fresh lockstep emulator with these --set overrides and
+    a LockstepClient on its deployment (at tick 1); stopped when the test ends."""
+    launcher = EmulatorLauncher(router, tmp_path)
+    try:
+        yield launcher
+    finally:
+        launcher.close()
