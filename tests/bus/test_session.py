@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import socket
 import threading
 import time
 from collections.abc import Iterator
@@ -14,19 +13,13 @@ import numpy as np
 import pytest
 import zenoh
 
+from handarm.net import free_port
 from handarm.protocol import codec, keys
 from handarm.protocol import messages as m
 from handarm.protocol import session as zs
 
 DEPLOYMENT = "bustest"
 STATE = keys.stream("ctrl/{controller}/state")
-
-
-def free_port() -> int:
-    """A TCP port nobody listens on (bound to port 0, then released)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @pytest.fixture
