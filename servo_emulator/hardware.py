@@ -97,19 +97,20 @@ class Hardware:
         self._contacts = self.world.contacts(self.state.q, self.state.qd)
 
     def q_meas(self, controller: str) -> np.ndarray:
+        """The controller's encoder positions (a new array: fancy indexing copies)."""
         return self.state.q_meas[JOINTS[controller]]
 
     def setpoint(self, controller: str, message: dict, rx_ns: int) -> str:
         return self.controllers[controller].accept_setpoint(message, rx_ns)
 
     def command(self, controller: str, name: str) -> bool:
-        return self.controllers[controller].command(name, self.q_meas(controller).copy())
+        return self.controllers[controller].command(name, self.q_meas(controller))
 
     def tick(self) -> TickResult:
         p, s = self.params, self.state
         for name, c in self.controllers.items():
             idx = JOINTS[name]
-            q_cmd, qd_cmd = c.tick(s.q_meas[idx].copy())
+            q_cmd, qd_cmd = c.tick(s.q_meas[idx])
             self._q_cmd[idx] = q_cmd
             self._qd_cmd[idx] = qd_cmd
         plant.pd_torque(self.plant_params, s, self._q_cmd, self._qd_cmd,

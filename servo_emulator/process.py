@@ -21,7 +21,6 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
 import zenoh
 
 from handarm.config import Config
@@ -62,7 +61,6 @@ class Emulator:
         self.overruns = 0
         self.status_every = max(1, round(1.0 / (cfg.emulator.status_hz * cfg.emulator.tick_s)))
         self.bus = self._declare()
-        self._truth_q = np.zeros(15)
 
     def _publisher(self, stream: keys.Stream, key_expr: str) -> zenoh.Publisher:
         """A publisher with the stream's QoS; in lockstep nothing may be dropped (BLOCK)."""
