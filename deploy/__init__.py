@@ -1,5 +1,7 @@
-"""Router, launch, configurations and recorder of a multi-process deployment.
+"""Router, launch, recorder and reports of a multi-process deployment.
 
-router.py: the project's Zenoh router (`handarm router`). Launch, recorder and the
-configurations for one and several hosts come with the supervisor issue.
+router.py (`handarm router`), launch.py (`handarm launch`: processes.py starts them, operator.py
+watches and commands the running system, scenarios.py says what runs), recorder.py
+(`handarm record`) and recording.py (reading it back), report.py (`handarm report`) with
+latency.py (end-to-end and per-hop latency from the messages' timestamps).
 """

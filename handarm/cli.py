@@ -14,7 +14,9 @@ from handarm.config import ConfigError
 from handarm.protocol.session import SessionError
 
 COMMAND_MODULES = ("handarm.sim.cli", "handarm.sim.bench", "handarm.servo_emulator.cli",
-                   "handarm.servo_emulator.bench", "handarm.deploy.router")
+                   "handarm.servo_emulator.bench",
+                   "handarm.supervisor.cli", "handarm.deploy.router", "handarm.deploy.recorder",
+                   "handarm.deploy.launch", "handarm.deploy.report")
 
 
 def parser() -> argparse.ArgumentParser:

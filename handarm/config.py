@@ -22,6 +22,7 @@ from handarm.kinematics.contact import Plane
 from handarm.kinematics.solver import SolverParams
 from handarm.protocol import keys
 from handarm.servo_emulator.hardware import EmulatorParams
+from handarm.supervisor.params import SupervisorParams
 
 
 class ConfigError(ValueError):
@@ -86,6 +87,21 @@ class PumaFingerLine:
 
 
 @dataclass(frozen=True)
+class PumaFingerForce:
+    """On the bus: the fingertip pushes on a surface placed `gap_m` in front of it (+x)."""
+
+    force_N: float = 5.0
+    gap_m: float = 0.003
+    duration_s: float = 4.0
+
+    def __post_init__(self) -> None:
+        _require(self.force_N > 0, f"force_N must be > 0, got {self.force_N}")
+        _require(self.gap_m >= 0, f"gap_m must be >= 0, got {self.gap_m}")
+        _require(self.duration_s > 1.0, f"duration_s must be > 1 (the force error is averaged "
+                 f"over the last second), got {self.duration_s}")
+
+
+@dataclass(frozen=True)
 class HandObject:
     """Sec. 4.6: the whole hand holding an object."""
 
@@ -105,6 +121,7 @@ class Scenarios:
     planar_line: PlanarLine = field(default_factory=PlanarLine)
     planar_force: PlanarForce = field(default_factory=PlanarForce)
     puma_finger_line: PumaFingerLine = field(default_factory=PumaFingerLine)
+    puma_finger_force: PumaFingerForce = field(default_factory=PumaFingerForce)
     hand_object: HandObject = field(default_factory=HandObject)
 
 
@@ -122,6 +139,7 @@ class Bus:
 class Config:
     solver: SolverParams = field(default_factory=SolverParams)
     emulator: EmulatorParams = field(default_factory=EmulatorParams)
+    supervisor: SupervisorParams = field(default_factory=SupervisorParams)
     bus: Bus = field(default_factory=Bus)
     world: World = field(default_factory=World)
     scenarios: Scenarios = field(default_factory=Scenarios)

@@ -52,7 +52,8 @@ class Stream:
 HW_READERS = ("servo_comm", "recorder")
 STREAMS: tuple[Stream, ...] = (
     Stream("ctrl/{controller}/state", msg.CONTROLLER_STATE, "emulator", HW_READERS, "1 kHz",
-           REALTIME_FIFO, "joint state, every servo tick"),
+           REALTIME_RELIABLE, "joint state, every servo tick (measurements are never dropped: "
+           "a full queue delays the tick, counted as an overrun)"),
     Stream("ctrl/{controller}/setpoint", msg.SETPOINT, "servo_comm", ("emulator", "recorder"),
            "set-point period (1 ms; 28 ms like the original)", REALTIME_FIFO,
            "joint set-points with velocity feed-forward"),
@@ -64,7 +65,8 @@ STREAMS: tuple[Stream, ...] = (
     Stream("ctrl/{controller}/alive", None, "emulator", ("servo_comm", "monitor"), "token",
            CONTROL, "liveliness token of the controller"),
     Stream("sensors/raw", msg.SENSOR_SAMPLE, "emulator", ("force_acq", "recorder"),
-           "sensor rate (1 kHz)", REALTIME_FIFO, "fingertip and palm force readings"),
+           "sensor rate (1 kHz)", REALTIME_RELIABLE, "fingertip and palm force readings "
+           "(never dropped, like the states)"),
     Stream("truth", msg.TRUTH, "emulator", ("recorder",), "1 kHz", BULK,
            "ground truth for tests and recordings; never read by the supervisor"),
     Stream("clock/tick", msg.TICK, "clock", ("emulator",), "lockstep only",

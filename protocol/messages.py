@@ -14,9 +14,14 @@ CONTROLLERS = ("puma", "hand_a", "hand_b")
 # opposed finger 3 (thumb).
 CONTROLLER_JOINTS = {"puma": 6, "hand_a": 6, "hand_b": 3}
 SYSTEM_JOINTS = 15
+# Where each controller's joints sit in the system's 15-joint order.
+CONTROLLER_SLICES = {"puma": slice(0, 6), "hand_a": slice(6, 12), "hand_b": slice(12, 15)}
 MODES = ("INIT", "READY", "RUNNING", "SAFE_HOLD")
 FAULTS = ("none", "watchdog", "estop", "command")
 SENSORS = ("tip1", "tip2", "tip3", "palm")
+SENSOR_FAULTS = ("ok", "frozen", "non-finite", "saturated", "stale")
+SYSTEM_MODES = ("STARTING", "READY", "RUNNING", "SAFE_HOLD")
+OPERATOR_COMMANDS = ("reset", "estop", "task", "behaviour", "tare")
 
 BIG = 1e6  # generous bound on any physical value: a sanity range, not a limit
 
@@ -109,29 +114,51 @@ TICK = Schema("Tick", 1, "Lockstep clock: advance the hardware to this tick coun
           hi=2**62),
 ))
 
-SYSTEM_STATE = Schema("SystemState", 1, "The three controllers' states as one 15-joint state.", (
-    Field("tick", "int", doc="the puma controller's tick", lo=0, hi=2**62),
-    Field("q", "floats", "rad", size=SYSTEM_JOINTS, lo=-10.0, hi=10.0),
+SYSTEM_STATE = Schema("SystemState", 1, "The three controllers' states as one 15-joint state "
+                      "(origin_ns: the controllers' state sample it was built from).", (
+    Field("tick", "int", doc="the controllers' servo tick (all three share the hardware clock)",
+          lo=0, hi=2**62),
+    Field("q", "floats", "rad", "measured joint positions", size=SYSTEM_JOINTS, lo=-10.0,
+          hi=10.0),
     Field("qdot", "floats", "rad/s", size=SYSTEM_JOINTS, lo=-BIG, hi=BIG),
+    Field("q_cmd", "floats", "rad", "the controllers' position commands: in READY the held "
+          "position that a first set-point must equal (bumpless start)", size=SYSTEM_JOINTS,
+          lo=-10.0, hi=10.0),
     Field("modes", "str", doc="controller modes, comma separated in CONTROLLERS order",
           max_len=64),
-    Field("ok", "bool", doc="every controller RUNNING or READY and fresh"),
+    Field("mode", "str", doc="system mode (SystemStatus)", choices=SYSTEM_MODES),
 ))
 
 FILTERED_FORCES = Schema("FilteredForces", 1, "Tared, filtered forces in the base frame.", (
+    Field("tick", "int", doc="servo tick of the raw sample", lo=0, hi=2**62),
     Field("tips", "floats", "N", size=9, lo=-BIG, hi=BIG),
     Field("palm", "floats", "N", size=3, lo=-BIG, hi=BIG),
     Field("contact", "ints", doc="per sensor: 1 in contact", size=4, lo=0, hi=1),
-    Field("faults", "ints", doc="per sensor: 0 ok, 1 frozen, 2 non-finite, 3 saturated",
-          size=4, lo=0, hi=3),
+    Field("faults", "ints", doc="per sensor: " + ", ".join(
+        f"{i} {name}" for i, name in enumerate(SENSOR_FAULTS)), size=4, lo=0,
+        hi=len(SENSOR_FAULTS) - 1),
 ))
 
-JOINT_SETPOINT = Schema("JointSetpoint", 1, "The kinematics board's 15-joint set-point.", (
+JOINT_SETPOINT = Schema("JointSetpoint", 1, "The kinematics board's 15-joint set-point "
+                        "(origin_ns: the controllers' state sample it derives from).", (
+    Field("tick", "int", doc="tick of the system state it derives from", lo=0, hi=2**62),
     Field("q", "floats", "rad", size=SYSTEM_JOINTS, lo=-10.0, hi=10.0),
     Field("qdot", "floats", "rad/s", size=SYSTEM_JOINTS, lo=-100.0, hi=100.0),
 ))
 
 SOLVER_DIAGNOSTICS = Schema("SolverDiagnostics", 1, "The solver's diagnostics, each step.", (
+    Field("tick", "int", doc="tick of the system state of this step", lo=0, hi=2**62),
+    Field("task", "str", doc="task name ('hold' when none is given)", max_len=64),
+    Field("behaviour", "str", max_len=32),
+    Field("task_t", "float", "s", "time along the task (frozen while not RUNNING)", lo=0.0,
+          hi=BIG),
+    Field("done", "bool", doc="the task's time law has ended"),
+    Field("x_d", "floats", "m, rad", "desired task vector x_d(t)", max_size=9, lo=-BIG,
+          hi=BIG),
+    Field("x", "floats", "m, rad", "f(q_setpoint): the algorithm's own task vector",
+          max_size=9, lo=-BIG, hi=BIG),
+    Field("x_meas", "floats", "m, rad", "f(q_measured): from the encoders", max_size=9,
+          lo=-BIG, hi=BIG),
     Field("e", "floats", "m, rad", "task error", max_size=9, lo=-BIG, hi=BIG),
     Field("e_norm", "float", "m", lo=0.0, hi=BIG),
     Field("alpha", "floats", doc="a1, a2, a3", size=3, lo=0.0, hi=1.0),
@@ -141,15 +168,22 @@ SOLVER_DIAGNOSTICS = Schema("SolverDiagnostics", 1, "The solver's diagnostics, e
     Field("damped", "bool"),
     Field("velocity_scale", "float", lo=0.0, hi=1.0),
     Field("late", "int", doc="loop cycles that started late so far", lo=0, hi=2**63 - 1),
+    Field("cycles", "int", doc="loop cycles so far", lo=0, hi=2**63 - 1),
 ))
 
 SYSTEM_STATUS = Schema("SystemStatus", 1, "servo_comm's view of the whole system.", (
-    Field("mode", "str", choices=("STARTING", "READY", "RUNNING", "SAFE_HOLD")),
-    Field("fault", "str", max_len=200),
+    Field("mode", "str", choices=SYSTEM_MODES),
+    Field("fault", "str", doc="why the system is in SAFE_HOLD ('' otherwise)", max_len=200),
+    Field("modes", "str", doc="controller modes, comma separated in CONTROLLERS order",
+          max_len=64),
+    Field("forwarded", "int", doc="set-points forwarded to the controllers", lo=0,
+          hi=2**63 - 1),
+    Field("rejected", "int", doc="set-points refused by the last line of defence", lo=0,
+          hi=2**63 - 1),
 ))
 
 OPERATOR_COMMAND = Schema("OperatorCommand", 1, "`handarm ctl` commands.", (
-    Field("command", "str", choices=("reset", "estop", "task", "behaviour", "tare")),
+    Field("command", "str", choices=OPERATOR_COMMANDS),
     Field("argument", "str", doc="task text (TOML) or behaviour name", max_len=8192),
 ), max_bytes=16384)
 

@@ -22,6 +22,14 @@ from .keys import QoS, Stream
 
 MODES = ("peer", "client", "router")
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"  # where clients connect unless told otherwise
+# Every session's transmit queues: zenoh's default holds 2 batches per priority and drops a DROP
+# message after 1 ms of a full queue; an express message is a batch of its own, so a process
+# descheduled for a millisecond on a busy 2-core machine lost 4 % of its states (measured with
+# the whole system launched). Deeper queues keep every message; a full queue still drops
+# after the wait below (a DROP stream's newest message wins; the put waits at most this).
+TX_QUEUES = {**{f"transport/link/tx/queue/size/{p}": 16 for p in (
+    "real_time", "interactive_high", "data_low")},
+    "transport/link/tx/queue/congestion_control/drop/wait_before_drop": 5000}
 PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream", "unixpipe", "serial",
              "vsock")
 
@@ -87,7 +95,7 @@ def make_config(mode: str = "client", connect: Sequence[str] = (),
         put("connect/exit_on_failure", bool(exit_on_failure))
     if connect_timeout_ms is not None:
         put("connect/timeout_ms", int(connect_timeout_ms))
-    for path, value in (extra or {}).items():
+    for path, value in {**TX_QUEUES, **(extra or {})}.items():
         put(path, value)
     return conf
 

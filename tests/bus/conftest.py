@@ -19,9 +19,6 @@ from __future__ import annotations
 import contextlib
 import itertools
 import os
-import signal
-import subprocess
-import sys
 import threading
 import time
 import uuid
@@ -35,13 +32,11 @@ import numpy as np
 import pytest
 import zenoh
 
+from handarm.deploy.processes import Process
 from handarm.net import free_port, wait_listening
 from handarm.protocol import codec, keys, session
 from handarm.protocol import messages as msg
 
-# -X faulthandler: a process that ignores SIGTERM gets SIGABRT, which dumps every thread's
-# Python stack into its log before it is killed (see Process.stop)
-HANDARM = [sys.executable, "-X", "faulthandler", "-m", "handarm.cli"]
 CONTROLLERS: tuple[str, ...] = msg.CONTROLLERS
 JOINTS: dict[str, int] = dict(msg.CONTROLLER_JOINTS)
 SENDER = "servo_comm/pytest"
@@ -75,50 +70,6 @@ class BusError(AssertionError):
 
 # ---------------------------------------------------------------------------------------------
 # Processes
-
-
-class Process:
-    """A handarm subprocess whose output goes to a log file; `stop` always reaps it."""
-
-    def __init__(self, args: Sequence[str], log_path: Path) -> None:
-        self.args = list(args)
-        self.log_path = log_path
-        self._log = open(log_path, "wb")  # noqa: SIM115 - closed in stop()
-        try:
-            self.proc = subprocess.Popen([*HANDARM, *self.args], stdin=subprocess.DEVNULL,
-                                         stdout=self._log, stderr=subprocess.STDOUT)
-        except BaseException:
-            self._log.close()
-            raise
-
-    def alive(self) -> bool:
-        return self.proc.poll() is None
-
-    def log_tail(self, lines: int = 60) -> str:
-        try:
-            text = self.log_path.read_text(encoding="utf-8", errors="replace")
-        except OSError:
-            return "(no log)"
-        return "\n".join(text.splitlines()[-lines:])
-
-    def stop(self, timeout: float = 5.0) -> int:
-        """SIGTERM, wait; if it does not stop, SIGABRT (its stacks go to the log), then SIGKILL.
-        Returns the exit code."""
-        try:
-            if self.proc.poll() is None:
-                self.proc.terminate()
-                try:
-                    self.proc.wait(timeout)
-                except subprocess.TimeoutExpired:
-                    self.proc.send_signal(signal.SIGABRT)
-                    try:
-                        self.proc.wait(5.0)
-                    except subprocess.TimeoutExpired:
-                        self.proc.kill()
-                        self.proc.wait(timeout)
-            return int(self.proc.returncode)
-        finally:
-            self._log.close()
 
 
 # ---------------------------------------------------------------------------------------------

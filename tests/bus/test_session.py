@@ -96,9 +96,10 @@ def test_100_states_through_the_router_in_order(
         assert (msg["seq"], msg["tick"], msg["origin_ns"]) == (i + 1, i, t_sent[i])
         np.testing.assert_array_equal(msg["q"], state_fields(i)["q"])
         # the table's QoS travelled with the samples; the router stamped them (HLC)
-        assert sample.priority == zenoh.Priority.REAL_TIME
-        assert sample.congestion_control == zenoh.CongestionControl.DROP
-        assert sample.express is True
+        qos = keys.stream("ctrl/{controller}/state").qos
+        assert sample.priority == getattr(zenoh.Priority, qos.priority)
+        assert sample.congestion_control == getattr(zenoh.CongestionControl, qos.congestion)
+        assert sample.express is qos.express
         assert sample.timestamp is not None
     assert stats.accepted == 100 and stats.total_rejected == 0 and seqs.lost == 0
 

@@ -58,18 +58,22 @@ def sample(schema: Schema, controller: str = "puma") -> dict[str, Any]:
         return dict(tick=42)
     if schema is m.SYSTEM_STATE:
         return dict(tick=5000, q=np.array(q_puma() + q_hand(9)), qdot=np.zeros(15),
-                    modes="RUNNING,RUNNING,READY", ok=True)
+                    q_cmd=np.array(q_puma() + q_hand(9)), modes="RUNNING,RUNNING,READY",
+                    mode="READY")
     if schema is m.FILTERED_FORCES:
-        return dict(tips=[0.0, 0.0, -10.0] * 3, palm=[0.0] * 3, contact=[1, 1, 1, 0],
-                    faults=[0, 0, 3, 0])
+        return dict(tick=5000, tips=[0.0, 0.0, -10.0] * 3, palm=[0.0] * 3,
+                    contact=[1, 1, 1, 0], faults=[0, 0, 3, 0])
     if schema is m.JOINT_SETPOINT:
-        return dict(q=q_puma() + q_hand(9), qdot=[0.01] * 15)
+        return dict(tick=5000, q=q_puma() + q_hand(9), qdot=[0.01] * 15)
     if schema is m.SOLVER_DIAGNOSTICS:
-        return dict(e=[1e-4, -2e-4, 3e-5, 0.0, 0.0, 1e-3], e_norm=1.1e-3, alpha=[0.9, 0.1, 0.0],
-                    lam=2.5e3, latched=False, stuck=False, damped=True, velocity_scale=1.0,
-                    late=3)
+        return dict(tick=5000, task="puma-finger-line", behaviour="finger-first", task_t=1.25,
+                    done=False, x_d=[0.7, -0.1, 0.6], x=[0.7, -0.1, 0.6001],
+                    x_meas=[0.7, -0.1, 0.6002], e=[1e-4, -2e-4, 3e-5, 0.0, 0.0, 1e-3],
+                    e_norm=1.1e-3, alpha=[0.9, 0.1, 0.0], lam=2.5e3, latched=False, stuck=False,
+                    damped=True, velocity_scale=1.0, late=3, cycles=1250)
     if schema is m.SYSTEM_STATUS:
-        return dict(mode="RUNNING", fault="")
+        return dict(mode="RUNNING", fault="", modes="RUNNING,RUNNING,RUNNING", forwarded=10,
+                    rejected=0)
     if schema is m.OPERATOR_COMMAND:
         return dict(command="task", argument='[task]\nkind = "line"\nlength = 0.15\n')
     raise AssertionError(f"no sample for {schema.name}")
@@ -369,7 +373,7 @@ def test_not_finite(bad: float) -> None:
     (m.CONTROLLER_STATE, "tau", [0.0, 0.0, 0.0, 0.0, 0.0, 1e300]),
     (m.SETPOINT, "qdot", [0.0, 0.0, 0.0, 0.0, 0.0, 100.5]),
     (m.CONTROLLER_STATUS, "watchdog_ms", 1000.5), (m.CONTROLLER_STATUS, "watchdog_ms", -0.1),
-    (m.SENSOR_SAMPLE, "saturated", [0, 0, 2, 0]), (m.FILTERED_FORCES, "faults", [4, 0, 0, 0]),
+    (m.SENSOR_SAMPLE, "saturated", [0, 0, 2, 0]), (m.FILTERED_FORCES, "faults", [5, 0, 0, 0]),
     (m.SOLVER_DIAGNOSTICS, "alpha", [1.01, 0.0, 0.0]),
     (m.SOLVER_DIAGNOSTICS, "velocity_scale", 2),
 ])

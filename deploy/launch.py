@@ -1,0 +1,236 @@
+"""`handarm launch`: the whole system as processes, one scenario, a clean stop, a summary.
+
+Start order: the router (a Python process of the project), the recorder (nothing is lost:
+it records before anything else speaks), then the emulator and the three boards at once.
+The launch waits until every process holds its liveliness token and the system is READY
+(the controllers hold; the kinematics board waits for a task), or fails naming what did not
+come up. It
+then tares (force scenarios), sends the task, and watches: a process that dies ends the run
+(non-zero exit naming it), as does a safe hold. Stop order: kinematics, force_acq,
+servo_comm (its last words put every controller in safe hold), emulator, recorder, router;
+each gets SIGTERM, then SIGABRT (stacks into its log), then SIGKILL.
+
+Every process gets the same configuration (`--config FILE` and the `--set` options, the
+scenario's included) and its log in OUT/logs/. One machine by default; see deploy/README.md
+for several hosts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from handarm import config
+from handarm.console import ProgressLine
+from handarm.net import free_port, wait_listening
+from handarm.protocol import session
+from handarm.signals import StopFlag
+from handarm.sim.cli import add_config_options
+from handarm.supervisor.task import to_toml
+
+from . import report, scenarios
+from .operator import Operator
+from .processes import Process
+
+BOARDS = ("servo_comm", "force_acq", "kinematics")
+HARDWARE = ("emulator", *BOARDS)
+STOP_ORDER = ("kinematics", "force_acq", "servo_comm", "emulator", "recorder", "router")
+# Scheduling: on 2 cores the kernel lets a busy thread finish its slice (~1 ms) before a woken
+# one runs, so each hop of the loop waited ~1 ms behind the recorder. The recorder (throughput,
+# no deadline) runs at the lowest priority; the real-time processes above normal where allowed.
+NICE = {"recorder": 5, "emulator": -10, "servo_comm": -10, "kinematics": -10,
+        "force_acq": -10, "router": -10}
+START_TIMEOUT_S = 90.0  # imports and numba's cache: 2-5 s each, much more on a busy machine
+RUNNING_TIMEOUT_S = 30.0
+
+
+class LaunchError(RuntimeError):
+    """The system did not come up, or a process died: the message names it."""
+
+
+@dataclass
+class System:
+    """The launched processes and an operator session on their router."""
+
+    config_args: list[str]
+    out: Path
+    record: bool = True
+    log: logging.Logger = field(default_factory=lambda: logging.getLogger("handarm.launch"))
+    processes: dict[str, Process] = field(default_factory=dict)
+    exit_codes: dict[str, int] = field(default_factory=dict)
+    endpoint: str = ""
+    dead: str | None = None
+
+    @property
+    def recording(self) -> Path:
+        return self.out / "recording.mcap"
+
+    def _start(self, name: str, args: Sequence[str]) -> None:
+        logs = self.out / "logs"
+        logs.mkdir(parents=True, exist_ok=True)
+        self.processes[name] = Process(args, logs / f"{name}.log", name=name,
+                                       nice=NICE.get(name, 0))
+
+    def start(self, deployment: str) -> None:
+        """Router, recorder, hardware and boards; returns once each holds its token."""
+        port = free_port()
+        self.endpoint = f"tcp/127.0.0.1:{port}"
+        connect = ["--connect", self.endpoint]
+        self._start("router", ["router", "--listen", self.endpoint])
+        wait_listening(port, START_TIMEOUT_S)
+        self.check()
+        if self.record:
+            self._start("recorder", ["record", "--out", str(self.recording), *connect,
+                                     *self.config_args])
+        for name in HARDWARE:
+            args = ["emulator"] if name == "emulator" else ["board", name]
+            self._start(name, [*args, *connect, *self.config_args])
+        (self.out / "processes.json").write_text(json.dumps(
+            {name: p.pid for name, p in self.processes.items()}) + "\n", encoding="utf-8")
+
+    def check(self) -> None:
+        """LaunchError naming the first process that is no longer running."""
+        for name, p in self.processes.items():
+            if not p.alive():
+                self.dead = self.dead or name
+                raise LaunchError(f"process {name} died (exit {p.returncode()}); the end of "
+                                  f"its log ({p.log_path}):\n{p.log_tail(15)}")
+
+    def wait_healthy(self, op: Operator) -> None:
+        expected = set(self.processes) - {"router"}
+        try:
+            op.wait(lambda o: expected <= o.alive, START_TIMEOUT_S, "every process's token",
+                    self.check)
+        except TimeoutError:
+            missing = ", ".join(sorted(expected - op.alive))
+            raise LaunchError(f"not up within {START_TIMEOUT_S:g} s: {missing} (see "
+                              f"{self.out / 'logs'})") from None
+        try:
+            op.wait(lambda o: o.mode() == "READY", RUNNING_TIMEOUT_S, "system READY",
+                    self.check)
+        except TimeoutError:
+            status = op.status
+            raise LaunchError(f"the system is not READY after {RUNNING_TIMEOUT_S:g} s: " + (
+                f"{status['mode']} {status['fault']}".strip() if status else
+                "no status from servo_comm")) from None
+
+    def stop(self) -> dict[str, int]:
+        for name in STOP_ORDER:
+            p = self.processes.get(name)
+            if p is not None and name not in self.exit_codes:
+                self.exit_codes[name] = p.stop()
+        return self.exit_codes
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("launch", help="run the whole system (router, hardware, 3 boards, "
+                       "recorder) through one scenario",
+                       description=__doc__.split("\n\n")[0])
+    p.add_argument("--scenario", default="puma-finger-line", choices=list(scenarios.SCENARIOS))
+    p.add_argument("--duration", type=float, metavar="S",
+                   help="run the task this long (default: the scenario's own length)")
+    p.add_argument("--out", type=Path, metavar="DIR",
+                   help="output directory (default: runs/launch-SCENARIO-TIME)")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.add_argument("--no-plots", action="store_true", help="skip the figures")
+    add_config_options(p)
+    p.set_defaults(func=cmd_launch)
+
+
+def cmd_launch(args: argparse.Namespace) -> int:
+    if args.duration is not None and not args.duration > 0:
+        raise ValueError(f"--duration must be > 0, got {args.duration}")
+    out = args.out or Path("runs") / f"launch-{args.scenario}-{time.strftime('%Y%m%d-%H%M%S')}"
+    summary = launch(args.scenario, args.config, args.overrides, out, args.duration,
+                     plots=not args.no_plots, progress=not args.json)
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(report.text(summary))
+    return 0 if summary["ok"] else 1
+
+
+def launch(scenario: str, config_path: Path | None, overrides: Sequence[str], out: Path,
+           duration: float | None = None, *, plots: bool = True, progress: bool = True
+           ) -> dict[str, Any]:
+    """Run one scenario on a launched system; the summary (report.summarise + processes)."""
+    base = config.load(config_path, overrides)
+    sc = scenarios.build(scenario, base)
+    all_overrides = [*sc.overrides, *overrides]  # the user's --set win over the scenario's
+    cfg = config.load(config_path, all_overrides)
+    config_args = ([] if config_path is None else ["--config", str(config_path)]) + [
+        a for o in all_overrides for a in ("--set", o)]
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "launch.json").write_text(json.dumps({
+        "scenario": scenario, "config": None if config_path is None else str(config_path),
+        "overrides": all_overrides, "task": to_toml(sc.task)}, indent=2) + "\n",
+        encoding="utf-8")
+    stop = StopFlag().install()
+    system = System(config_args, out)
+    line = ProgressLine() if progress else None
+    error: str | None = None
+    try:
+        system.start(cfg.bus.deployment)
+        zconf = session.make_config("client", [system.endpoint])
+        with session.open_session(zconf) as zs:
+            op = Operator(zs, cfg.bus.deployment, sender="operator/launch")
+            try:
+                if line:
+                    line.update("starting processes", 0.0)
+                system.wait_healthy(op)
+                _run_task(system, op, sc, duration or sc.duration_s, stop, line)
+            except (LaunchError, TimeoutError) as e:
+                error = str(e)
+            finally:
+                op.close()
+    except LaunchError as e:
+        error = str(e)
+    finally:
+        codes = system.stop()
+    summary: dict[str, Any] = {"scenario": scenario, "out": str(out)}
+    if system.recording.exists():
+        try:
+            summary.update(report.summarise(system.recording, out if plots else None, cfg))
+        except report.ReportError as e:
+            error = error or f"recording: {e}"
+    summary["processes"] = codes
+    summary["dead"] = system.dead
+    summary["error"] = error
+    summary["ok"] = error is None and all(c == 0 for c in codes.values())
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    if error:
+        print(f"handarm launch: {error}", file=sys.stderr)
+    return summary
+
+
+def _run_task(system: System, op: Operator, sc: scenarios.BusScenario, duration: float,
+              stop: StopFlag, line: ProgressLine | None) -> None:
+    if sc.tare:
+        op.send("tare")
+        time.sleep(0.25)  # 100 samples at 1 kHz, and a margin
+    op.send("task", to_toml(sc.task))
+    op.wait(lambda o: o.diag is not None and o.diag["task"] == sc.task.name
+            and o.mode() == "RUNNING", 10.0,
+            f"task {sc.task.name} taken by the kinematics board, system RUNNING", system.check)
+    start = time.monotonic()
+    while not stop.wait(0.05):
+        system.check()
+        if op.mode() == "SAFE_HOLD":
+            raise LaunchError(f"the system went to safe hold: {op.status['fault']}")
+        diag = op.diag or {}
+        t = float(diag.get("task_t", 0.0))
+        if line:
+            line.update(sc.name, min(t / duration, 1.0))
+        if t >= duration:
+            return
+        if time.monotonic() - start > duration + 30.0:
+            raise LaunchError(f"the task's clock stalled at {t:.2f} s of {duration:.2f} s "
+                              f"(system {op.mode() or 'silent'})")
+    raise LaunchError(f"interrupted (signal {stop.signal})")

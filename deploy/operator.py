@@ -1,0 +1,98 @@
+"""The operator's view of a running system: latest status, diagnostics, who is alive; commands.
+
+Used by `handarm launch`, `handarm ctl`, the latency bench and the tests. Receives with
+callbacks that only decode and keep the newest message (cheap: it must never slow the
+session), publishes OperatorCommands on ops/command.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import zenoh
+
+from handarm.protocol import keys, session
+from handarm.protocol import messages as msg
+from handarm.protocol.codec import DecodeStats, Encoder
+
+Message = dict[str, Any]
+
+
+class Operator:
+    def __init__(self, zs: zenoh.Session, deployment: str, sender: str = "operator") -> None:
+        self.deployment = deployment
+        self.lock = threading.Lock()
+        self.status: Message | None = None
+        self.diag: Message | None = None
+        self.controllers: dict[str, Message] = {}
+        self.alive: set[str] = set()  # roles holding proc/<role>/alive
+        self.stats = DecodeStats()
+        d = deployment
+        st = {rel: keys.stream(rel) for rel in ("sys/status", "sys/diag", "ops/command",
+                                                  "ctrl/{controller}/status",
+                                                  "proc/{role}/alive")}
+        self._subs = [
+            zs.declare_subscriber(keys.key(d, st["sys/status"]),
+                                  self._keep("status", msg.SYSTEM_STATUS)),
+            zs.declare_subscriber(keys.key(d, st["sys/diag"]),
+                                  self._keep("diag", msg.SOLVER_DIAGNOSTICS)),
+            zs.declare_subscriber(keys.wildcard(d, st["ctrl/{controller}/status"]),
+                                  self._on_controller),
+            zs.liveliness().declare_subscriber(keys.wildcard(d, st["proc/{role}/alive"]),
+                                               self._on_alive, history=True),
+        ]
+        self._pub = session.declare_publisher(zs, st["ops/command"],
+                                              keys.key(d, st["ops/command"]))
+        self._enc = Encoder(msg.OPERATOR_COMMAND, sender, validate=True)
+
+    def _keep(self, attr: str, schema: Any) -> Callable[[zenoh.Sample], None]:
+        def on_sample(sample: zenoh.Sample) -> None:
+            m = self.stats.decode(schema, sample.payload.to_bytes())
+            if m is not None:
+                with self.lock:
+                    setattr(self, attr, m)
+        return on_sample
+
+    def _on_controller(self, sample: zenoh.Sample) -> None:
+        c = str(sample.key_expr).split("/")[-2]
+        m = self.stats.decode(msg.CONTROLLER_STATUS, sample.payload.to_bytes(),
+                              msg.CONTROLLER_JOINTS.get(c))
+        if m is not None:
+            with self.lock:
+                self.controllers[c] = m
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        role = str(sample.key_expr).split("/")[-2]
+        with self.lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.alive.add(role)
+            else:
+                self.alive.discard(role)
+
+    def send(self, command: str, argument: str = "") -> None:
+        self._pub.put(self._enc.encode({"command": command, "argument": argument}))
+
+    def wait(self, predicate: Callable[[Operator], bool], timeout: float, what: str,
+             check: Callable[[], None] | None = None) -> None:
+        """Poll `predicate(self)` every 10 ms; TimeoutError naming `what` after `timeout`.
+        `check` runs at every poll (e.g. raise if a child process died)."""
+        end = time.monotonic() + timeout
+        while True:
+            with self.lock:
+                if predicate(self):
+                    return
+            if check is not None:
+                check()
+            if time.monotonic() > end:
+                raise TimeoutError(f"{what} not seen within {timeout:g} s")
+            time.sleep(0.01)
+
+    def mode(self) -> str:
+        return "" if self.status is None else str(self.status["mode"])
+
+    def close(self) -> None:
+        for sub in self._subs:
+            sub.undeclare()

@@ -1,0 +1,86 @@
+"""Child processes of the project: started with their output in a log file, always reaped.
+
+`Process.stop` asks politely (SIGTERM), then makes the process dump its Python stacks into its
+log (SIGABRT: the children run with -X faulthandler) and finally kills it, so that nothing is
+ever left running and a hung process leaves evidence.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+# -X faulthandler: a process that ignores SIGTERM gets SIGABRT, which dumps every thread's
+# Python stack into its log before it is killed (see Process.stop)
+HANDARM = [sys.executable, "-X", "faulthandler", "-m", "handarm.cli"]
+
+
+class Process:
+    """A handarm subprocess whose output goes to a log file; `stop` always reaps it."""
+
+    def __init__(self, args: Sequence[str], log_path: Path, name: str | None = None,
+                 nice: int = 0) -> None:
+        self.args = list(args)
+        self.name = name or self.args[0]
+        self.log_path = log_path
+        self._log = open(log_path, "wb")  # noqa: SIM115 - closed in stop()
+        try:
+            self.proc = subprocess.Popen([*HANDARM, *self.args], stdin=subprocess.DEVNULL,
+                                         stdout=self._log, stderr=subprocess.STDOUT)
+        except BaseException:
+            self._log.close()
+            raise
+        self.nice = self._renice(nice) if nice else 0
+
+    def _renice(self, nice: int) -> int:
+        """Set the child's niceness at once (its threads, all created later, inherit it);
+        raising priority (nice < 0) needs CAP_SYS_NICE: without it the child keeps 0."""
+        try:
+            os.setpriority(os.PRIO_PROCESS, self.proc.pid, nice)
+        except PermissionError:
+            return 0
+        return nice
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def returncode(self) -> int | None:
+        return self.proc.poll()
+
+    def log_tail(self, lines: int = 60) -> str:
+        try:
+            text = self.log_path.read_text(encoding="utf-8", errors="replace")
+        except OSError:
+            return "(no log)"
+        return "\n".join(text.splitlines()[-lines:])
+
+    def signal(self, signum: int) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signum)
+
+    def stop(self, timeout: float = 5.0) -> int:
+        """SIGTERM, wait; if it does not stop, SIGABRT (its stacks go to the log), then SIGKILL.
+        Returns the exit code (negative: the signal that ended it)."""
+        try:
+            if self.proc.poll() is None:
+                self.proc.terminate()
+                try:
+                    self.proc.wait(timeout)
+                except subprocess.TimeoutExpired:
+                    self.proc.send_signal(signal.SIGABRT)
+                    try:
+                        self.proc.wait(5.0)
+                    except subprocess.TimeoutExpired:
+                        self.proc.kill()
+                        self.proc.wait(timeout)
+            return int(self.proc.returncode)
+        finally:
+            self._log.close()

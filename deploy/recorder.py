@@ -1,0 +1,297 @@
+"""`handarm record`: every message on the system's keys into an MCAP file that Foxglove plots.
+
+Reception is a zenoh callback that only queues (key, payload bytes, wall-clock ns): zenoh's
+threads never wait for the writing (only for the GIL, which the writing holds in 5 ms slices).
+The main loop drains the queue: it finds the key's row of the key table, unpacks the msgpack
+map and writes its compact JSON on the key's channel (message encoding json, schema encoding
+jsonschema: Foxglove does not decode msgpack), with log and publish time = receive time and
+sequence = the header's seq (modulo 2^32: MCAP's field is 32 bits). It records what was on
+the wire: a map the codec refuses is written and counted `invalid`; a payload that is not a
+msgpack map is counted `undecodable` and not written. Per channel and per sender it counts
+sequence gaps, stale/duplicate and new-epoch messages (`codec.SeqTracker`). On every exit
+path it drains what is queued, writes the counts (metadata record `recording.METADATA` and the
+sidecar FILE.mcap.json), finishes the file (summary and indexes) and closes the session.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import dataclasses
+import json
+import logging
+import math
+import re
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import msgpack
+import zenoh
+from mcap.writer import CompressionType, Writer
+
+from handarm import config, log
+from handarm.protocol import codec, keys, session
+from handarm.protocol import messages as msg
+from handarm.protocol.jsonschema import json_schema
+from handarm.protocol.schema import Schema
+from handarm.signals import StopFlag
+from handarm.sim.cli import add_config_options
+
+from . import recording
+
+ROLE = "recorder"
+# zstd (mcap's default): 1.4 ms of one core per MB of JSON, 11:1 on a launch's recording (lz4:
+# 0.8 ms, 6:1): about 1 % of a core at 12,000 messages/s, for half the file
+COMPRESSION = CompressionType.ZSTD
+BATCH = 4096  # messages written between two looks at the stop flag
+_U32 = 0xFFFFFFFF
+_json = json.JSONEncoder(separators=(",", ":"), allow_nan=False, check_circular=False).encode
+
+
+@dataclass
+class _Sender:
+    messages: int = 0
+    sequence_gaps: int = 0
+    stale: int = 0
+    new_epochs: int = 0
+
+
+@dataclass
+class _Channel:
+    """One concrete key: its stream's schema, its MCAP channel (0: not registered yet), counts."""
+
+    schema: Schema
+    joints: int | None  # per-controller arrays: the key's controller's joint count
+    channel_id: int = 0
+    messages: int = 0
+    undecodable: int = 0
+    tracker: codec.SeqTracker = field(default_factory=codec.SeqTracker)
+    decoded: codec.DecodeStats = field(default_factory=codec.DecodeStats)
+    new_epochs: int = 0
+    senders: dict[str, _Sender] = field(default_factory=dict)
+
+    def stats(self) -> dict[str, Any]:
+        return {"schema": self.schema.name, "messages": self.messages,
+                "undecodable": self.undecodable, "invalid": self.decoded.total_rejected,
+                "invalid_reasons": dict(sorted(self.decoded.rejected.items())),
+                "sequence_gaps": self.tracker.lost, "stale": self.tracker.stale,
+                "new_epochs": self.new_epochs,
+                "senders": {s: dataclasses.asdict(c) for s, c in sorted(self.senders.items())}}
+
+
+def _pattern(key_expr: str) -> re.Pattern[str]:
+    """A regex of a key expression whose `*` is one path segment (keys.wildcard's)."""
+    return re.compile("/".join("[^/]+" if part == "*" else re.escape(part)
+                               for part in key_expr.split("/")) + r"\Z")
+
+
+def _jsonable(x: Any) -> Any:
+    """What the wire carried, made JSON: non-finite floats as the strings "NaN", "Infinity",
+    "-Infinity", bytes as hex, ext types as their repr, map keys as strings. Only for maps the
+    fast path refuses (the codec refuses all of these)."""
+    if isinstance(x, dict):
+        return {k if isinstance(k, str) else repr(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return "NaN" if x != x else ("Infinity" if x > 0 else "-Infinity")
+    if isinstance(x, bytes):
+        return x.hex()
+    if isinstance(x, msgpack.ExtType | msgpack.Timestamp):
+        return repr(x)
+    return x
+
+
+class Recorder:
+    """Queues what the subscriptions receive; `drain` writes it to the MCAP writer."""
+
+    def __init__(self, deployment: str, writer: Writer) -> None:
+        self.deployment = deployment
+        self.writer = writer
+        self.queue: collections.deque[tuple[str, bytes, int]] = collections.deque()
+        self.max_backlog = 0
+        self._streams = [(_pattern(k), s) for k, s in self.key_expressions()]
+        self._channels: dict[str, _Channel] = {}
+        self._schema_ids: dict[str, int] = {}
+
+    def key_expressions(self) -> list[tuple[str, keys.Stream]]:
+        """(key expression, stream) of every message stream the recorder subscribes to."""
+        by_expr = {keys.wildcard(self.deployment, s): s for s in keys.STREAMS}
+        return [(k, by_expr[k]) for k in keys.subscriptions(self.deployment, ROLE)
+                if by_expr[k].schema is not None]  # tokens carry no messages
+
+    def on_sample(self, sample: zenoh.Sample) -> None:
+        """The subscribers' callback (zenoh's threads): queue, nothing else."""
+        self.queue.append((str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
+
+    def drain(self) -> int:
+        """Write up to BATCH queued messages; returns how many."""
+        q = self.queue
+        n = min(len(q), BATCH)
+        self.max_backlog = max(self.max_backlog, len(q))
+        for _ in range(n):
+            self._record(*q.popleft())
+        return n
+
+    def drain_all(self) -> None:
+        while self.drain():
+            pass
+
+    def _channel(self, key: str) -> _Channel:
+        for pattern, stream in self._streams:
+            if pattern.match(key):
+                assert stream.schema is not None  # key_expressions leaves tokens out
+                # handarm/<deployment>/ctrl/<controller>/...: the deployment is one segment
+                controller = key.split("/")[3] if stream.per_controller else None
+                return _Channel(stream.schema, msg.CONTROLLER_JOINTS.get(controller or ""))
+        raise KeyError(f"{key}: received, but matches no subscribed key of the table")
+
+    def _register(self, key: str, ch: _Channel) -> None:
+        """The key's MCAP channel (and its schema's, once per schema), at its first message."""
+        schema_id = self._schema_ids.get(ch.schema.name)
+        if schema_id is None:
+            schema_id = self.writer.register_schema(
+                ch.schema.name, "jsonschema", json.dumps(json_schema(ch.schema)).encode())
+            self._schema_ids[ch.schema.name] = schema_id
+        ch.channel_id = self.writer.register_channel(key, "json", schema_id)
+
+    def _record(self, key: str, payload: bytes, t_ns: int) -> None:
+        ch = self._channels.get(key)
+        if ch is None:
+            ch = self._channels[key] = self._channel(key)
+        try:
+            obj = msgpack.unpackb(payload, raw=False, strict_map_key=False)
+        except Exception:  # any malformed input: truncated, extra data, bad utf-8, ...
+            obj = None
+        if type(obj) is not dict:
+            ch.undecodable += 1
+            return
+        ch.decoded.decode(ch.schema, payload, ch.joints)  # counts `invalid`; writes anyway
+        sender, epoch, seq = obj.get("sender"), obj.get("epoch"), obj.get("seq")
+        if type(sender) is str and type(epoch) is int and type(seq) is int:
+            self._track(ch, obj, sender)
+        else:
+            seq = 0
+        try:
+            data = _json(obj)
+        except (TypeError, ValueError):  # NaN/Inf, bytes, ext types: the codec refused it
+            data = _json(_jsonable(obj))
+        if not ch.channel_id:
+            self._register(key, ch)
+        ch.messages += 1
+        self.writer.add_message(ch.channel_id, t_ns, data.encode(), t_ns, seq & _U32)
+
+    @staticmethod
+    def _track(ch: _Channel, m: dict[str, Any], sender: str) -> None:
+        s = ch.senders.get(sender)
+        if s is None:
+            s = ch.senders[sender] = _Sender()
+        lost, tracker = ch.tracker.lost, ch.tracker
+        verdict = tracker.check(m)
+        s.messages += 1
+        if verdict == "ok":
+            s.sequence_gaps += tracker.lost - lost
+        elif verdict == "stale":
+            s.stale += 1
+        else:
+            s.new_epochs += 1
+            ch.new_epochs += 1
+
+    def stats(self) -> dict[str, Any]:
+        """{"deployment", "totals", "channels": {topic: counts}} (recording.py's format)."""
+        channels = {k: ch.stats() for k, ch in sorted(self._channels.items())}
+        totals = {name: sum(c[name] for c in channels.values()) for name in (
+            "messages", "sequence_gaps", "stale", "new_epochs", "undecodable", "invalid")}
+        return {"deployment": self.deployment, "totals": totals, "channels": channels}
+
+
+def sidecar(out: Path) -> Path:
+    """FILE.mcap -> FILE.mcap.json (the stats, for readers without an MCAP library)."""
+    return out.with_name(out.name + ".json")
+
+
+def check_out(out: Path) -> Path:
+    """A clear error for an --out the recorder cannot create (before connecting anywhere)."""
+    if out.suffix != ".mcap":
+        raise ValueError(f"--out {out}: the recording's name must end in .mcap")
+    if not out.parent.is_dir():
+        raise ValueError(f"--out {out}: directory {out.parent} does not exist")
+    if out.exists():
+        raise ValueError(f"--out {out}: already exists (a recording is never overwritten)")
+    return out
+
+
+def _create(out: Path) -> IO[bytes]:
+    try:
+        return open(out, "xb")
+    except OSError as e:
+        raise ValueError(f"--out {out}: {e.strerror}") from None
+
+
+def _close(rec: Recorder, writer: Writer, out: Path) -> dict[str, Any]:
+    """The counts into the file (metadata) and the sidecar; the file's summary and indexes."""
+    stats = rec.stats()
+    writer.add_metadata(recording.METADATA, recording.to_metadata(stats))
+    writer.finish()
+    sidecar(out).write_text(json.dumps(stats, indent=2) + "\n", encoding="utf-8")
+    return stats
+
+
+def run(deployment: str, zconfig: zenoh.Config, out: Path, stop: StopFlag,
+        logger: logging.Logger) -> int:
+    """Record until `stop` is set; the file is complete (counts, summary) on every exit path."""
+    with session.open_session(zconfig) as zs, _create(out) as f:
+        writer = Writer(f, compression=COMPRESSION)
+        writer.start(profile="", library="handarm record")
+        rec = Recorder(deployment, writer)
+        t0 = time.monotonic()
+        subs: list[zenoh.Subscriber[Any]] = []
+        try:
+            subs = [zs.declare_subscriber(k, rec.on_sample) for k, _ in rec.key_expressions()]
+            # Declared after the subscriptions: whoever waits for it knows recording has begun.
+            # Held until the session closes, after the file is complete: its end means that too.
+            _alive = session.declare_token(
+                zs, keys.key(deployment, keys.stream("proc/{role}/alive"), role=ROLE))
+            logger.info("recording %d key expressions of deployment %s into %s", len(subs),
+                        deployment, out)
+            while not stop.is_set():
+                if not rec.drain():
+                    stop.wait(0.005)
+        finally:
+            try:
+                for sub in subs:
+                    sub.undeclare()
+                rec.drain_all()
+            finally:
+                stats = _close(rec, writer, out)
+                t = stats["totals"]
+                logger.info("stopping (signal %s) after %.1f s: %d messages on %d keys, %d seq "
+                            "gaps, %d stale, %d invalid, %d undecodable; max backlog %d; %s "
+                            "(%.1f MB)", stop.signal, time.monotonic() - t0, t["messages"],
+                            len(stats["channels"]), t["sequence_gaps"], t["stale"],
+                            t["invalid"], t["undecodable"], rec.max_backlog, out,
+                            f.tell() / 1e6)
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("record", help="record every message of a deployment into an MCAP file",
+                       description="Record every message on the system's keys into an MCAP "
+                       "file (JSON with a JSON Schema per channel: Foxglove opens and plots "
+                       "it); the counts go into the file and into FILE.mcap.json.")
+    p.add_argument("--out", type=Path, required=True, metavar="FILE.mcap",
+                   help="the recording to create (never overwritten)")
+    add_config_options(p)
+    session.add_session_arguments(p)
+    p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING"))
+    p.set_defaults(func=cmd_record)
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    cfg = config.load(args.config, args.overrides)
+    out = check_out(args.out)
+    logger = log.setup(ROLE, args.log_level)
+    stop = StopFlag().install()
+    return run(cfg.bus.deployment, session.config_from_args(args), out, stop, logger)

@@ -1,0 +1,240 @@
+"""`handarm report RUN_DIR`: the summary and the plots of a launched run, from its recording.
+
+Everything comes from the MCAP file alone: the solver's diagnostics and the set-points of the
+task (rebuilt into the simulations' `RunLog`, so that the same metrics and the same figures
+apply on the bus: `sim.metrics.run_metrics`, `sim.plots`), the encoder positions (the
+measured tracking error), the latency of every control cycle (`latency.LatencyJoin`), the
+controllers' counters and the recorder's own counts.
+
+The servo-lag bound beside the measured error: a joint servo with velocity feed-forward
+tracks a set-point that moves at qdot with a lag of about tau = T_sp + L + b/K_p (the
+set-point period, the end-to-end latency, the viscous friction's steady-state error of the
+PD law), so the fingertip trails x_d by at most |xdot_d|max * tau + the algorithm's own error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from handarm import config
+from handarm.console import table
+from handarm.kinematics import models
+from handarm.servo_emulator import plant
+from handarm.sim import plots
+from handarm.sim.metrics import run_metrics
+from handarm.sim.runner import RunLog, RunSpec
+from handarm.supervisor.task import MODEL_JOINTS, parse
+
+from . import recording
+from .latency import LatencyJoin
+
+FLAGS = ("latched", "stuck", "damped")
+
+
+class ReportError(ValueError):
+    """The recording cannot give the summary (missing, cut short, or holds no task)."""
+
+
+def _read(path: Path) -> dict[str, Any]:
+    """One pass over the recording: what the summary needs, grouped."""
+    diag: list[dict[str, Any]] = []
+    setpoints: dict[int, dict[str, Any]] = {}
+    forces: dict[int, list[float]] = {}
+    status: dict[str, dict[str, Any]] = {}
+    tasks: list[str] = []
+    join = LatencyJoin()
+    for topic, _, m in recording.messages(path):
+        kind = topic.split("/", 2)[2]
+        join.add(topic, m)
+        if kind == "sys/diag":
+            diag.append(m)
+        elif kind == "sys/setpoint":
+            setpoints[m["tick"]] = m
+        elif kind == "sys/forces":
+            forces[m["tick"]] = m["tips"][:3]
+        elif kind.startswith("ctrl/") and kind.endswith("/status"):
+            status[m["controller"]] = m
+        elif kind == "ops/command" and m["command"] == "task":
+            tasks.append(m["argument"])
+    return {"diag": diag, "setpoints": setpoints, "forces": forces, "status": status,
+            "tasks": tasks, "join": join}
+
+
+def _runlog(rows: list[dict[str, Any]], setpoints: dict[int, dict[str, Any]],
+            forces: dict[int, list[float]], task_text: str, cfg: config.Config
+            ) -> tuple[RunLog, np.ndarray]:
+    """The task's cycles as the simulations' RunLog (the model's joints only), and
+    f(q_measured) of each cycle."""
+    task = parse(task_text)
+    model = models.get(task.model)
+    joints = MODEL_JOINTS[task.model]
+    rate = cfg.supervisor.kinematics.rate_hz
+    params = replace(cfg.solver, dt=1.0 / rate, behaviour=rows[-1]["behaviour"])
+    rows = [r for r in rows if r["tick"] in setpoints]
+    k = len(rows)
+    q = np.array([np.asarray(setpoints[r["tick"]]["q"])[joints] for r in rows])
+    qdot = np.array([np.asarray(setpoints[r["tick"]]["qdot"])[joints] for r in rows])
+    x_d = np.array([r["x_d"] for r in rows])
+    F = np.zeros((k, model.m))
+    Fd = np.zeros((k, model.m))
+    if task.kind == "force":
+        n = np.asarray(task.normal) / np.linalg.norm(task.normal)
+        Fd[:, list(model.layout.position)] = task.force_N * n
+        F[:, list(model.layout.position)] = [forces.get(r["tick"], [0.0, 0.0, 0.0])
+                                             for r in rows]
+    spec = RunSpec(name="bus", model=model, params=params, q0=q[0],
+                   reference=lambda t: None, duration=k * params.dt)  # type: ignore[arg-type]
+    log = RunLog(spec=spec, t=np.array([r["task_t"] for r in rows]) - rows[0]["task_t"],
+                 q=q, qdot=qdot, x=np.array([r["x"] for r in rows]), x_d=x_d, x_ref=x_d,
+                 force=F, force_d=Fd, alpha=np.array([r["alpha"] for r in rows]),
+                 lam=np.array([r["lam"] for r in rows]),
+                 e_norm=np.array([r["e_norm"] for r in rows]),
+                 flags={f: np.array([r[f] for r in rows]) for f in FLAGS})
+    log.flags["limited"] = np.zeros(k, dtype=bool)
+    log.flags["scaled"] = np.array([r["velocity_scale"] < 1.0 for r in rows])
+    return log, np.array([r["x_meas"] for r in rows])
+
+
+def lag_bound(log: RunLog, latency_s: float, cfg: config.Config) -> float:
+    """|xdot_d|max * (T_sp + L + max b/K_p over the model's joints) + the algorithm's error."""
+    p = plant.hand_arm_params()
+    joints = MODEL_JOINTS[log.spec.model.name]
+    tau = cfg.emulator.setpoint_period_s + latency_s + float(
+        np.max(p.viscous[joints] / p.kp[joints]))
+    rows = list(log.spec.model.layout.position)
+    speed = np.linalg.norm(np.diff(log.x_d[:, rows], axis=0), axis=1) / log.spec.params.dt
+    algorithm = np.linalg.norm(log.x_d[:, rows] - log.x[:, rows], axis=1)
+    return float(speed.max(initial=0.0) * tau + algorithm.max(initial=0.0))
+
+
+def summarise(path: Path, plots_dir: Path | None = None,
+              cfg: config.Config | None = None) -> dict[str, Any]:
+    """The run's summary from its recording; figures into `plots_dir` (None: none)."""
+    if not path.exists():
+        raise ReportError(f"{path}: no such recording")
+    try:
+        stats = recording.stats(path)
+        data = _read(path)
+    except ValueError as e:
+        raise ReportError(str(e)) from None
+    cfg = cfg or config.Config()
+    lat = data["join"].summary()
+    diag = data["diag"]
+    out: dict[str, Any] = {
+        "recording": {"path": str(path), "messages": stats["totals"]["messages"],
+                      "sequence_gaps": stats["totals"]["sequence_gaps"],
+                      "stale": stats["totals"]["stale"]},
+        "latency_us": lat["end_to_end"], "latency_hops_us": lat["hops"],
+        "controllers": {c: {"mode": s["mode"], "fault": s["fault"],
+                            "applied": s["applied"], "missed_periods": s["missed_periods"],
+                            "overruns": s["overruns"]}
+                        for c, s in sorted(data["status"].items())},
+        "overruns": max((s["overruns"] for s in data["status"].values()), default=0),
+    }
+    if diag:
+        span_s = (diag[-1]["t_ns"] - diag[0]["t_ns"]) * 1e-9
+        cycles = diag[-1]["cycles"] - diag[0]["cycles"]
+        out["loop_rate_hz"] = cycles / span_s if span_s > 0 else 0.0
+        out["late_cycles"] = diag[-1]["late"]
+        out["late_fraction"] = diag[-1]["late"] / max(diag[-1]["cycles"], 1)
+    if not data["tasks"]:
+        return out
+    text = data["tasks"][-1]
+    name = parse(text).name
+    rows = [r for r in diag if r["task"] == name]
+    if len(rows) < 2:
+        raise ReportError(f"{path}: the task {name} ran for {len(rows)} cycle(s)")
+    log, x_meas = _runlog(rows, data["setpoints"], data["forces"], text, cfg)
+    metrics = run_metrics(log)
+    pos = list(log.spec.model.layout.position)
+    measured = np.linalg.norm(log.x_d[:, pos] - x_meas[:, pos], axis=1)
+    out["task"] = name
+    out["metrics"] = metrics
+    out["tracking"] = {
+        "max_error_m": metrics["max_tracking_error_m"],
+        "final_error_m": metrics["final_tracking_error_m"],
+        "measured_max_error_m": float(measured.max()),
+        "measured_final_error_m": float(measured[-1]),
+        "lag_bound_m": lag_bound(log, lat["end_to_end"]["p99"] * 1e-6, cfg),
+    }
+    if plots_dir is not None:
+        out["files"] = [str(p.name) for p in _figures(log, x_meas, name, plots_dir)]
+    return out
+
+
+def _figures(log: RunLog, x_meas: np.ndarray, name: str, out: Path) -> list[Path]:
+    measured = replace(log, x=x_meas, spec=replace(log.spec, name="measured (encoders)"))
+    setpoint = replace(log, spec=replace(log.spec, name="set-point f(q_s)"))
+    made = [plots.task([setpoint, measured],
+                       f"{name} on the bus: task space", out / "task.png"),
+            plots.joints(log, f"{name} on the bus: set-point joints", out / "joints.png")]
+    if np.any(log.force_d != 0.0):
+        made.append(plots.force([log], f"{name} on the bus: desired and sensed force",
+                                out / "force.png"))
+    return made
+
+
+def run_config(run_dir: Path) -> config.Config:
+    """The configuration a launch ran with (its launch.json), or the defaults."""
+    meta = run_dir / "launch.json"
+    if not meta.exists():
+        return config.Config()
+    m = json.loads(meta.read_text(encoding="utf-8"))
+    return config.load(None if m["config"] is None else Path(m["config"]), m["overrides"])
+
+
+def text(summary: dict[str, Any]) -> str:
+    """The summary as the launch prints it."""
+    rows = [["processes", ", ".join(f"{k} {v}" for k, v in summary.get("processes",
+                                                                         {}).items())]]
+    if "tracking" in summary:
+        t = summary["tracking"]
+        rows += [["task", summary["task"]],
+                 ["max error (algorithm) mm", 1e3 * t["max_error_m"]],
+                 ["final error (algorithm) mm", 1e3 * t["final_error_m"]],
+                 ["max error (measured) mm", 1e3 * t["measured_max_error_m"]],
+                 ["servo-lag bound mm", 1e3 * t["lag_bound_m"]],
+                 ["arm start s", summary["metrics"]["arm_start_time_s"]],
+                 ["finger final offset rad", max(abs(v) for v in summary["metrics"][
+                     "finger_final_offset_rad"])]]
+        if "final_force_error_N" in summary["metrics"]:
+            rows.append(["force error N (last 1 s)", summary["metrics"]["final_force_error_N"]])
+    if "latency_us" in summary:
+        lat = summary["latency_us"]
+        rows.append(["latency us p50/p99/max", f"{lat['p50']:.0f} / {lat['p99']:.0f} / "
+                     f"{lat['max']:.0f}"])
+    if "loop_rate_hz" in summary:
+        rows.append(["loop rate Hz", summary["loop_rate_hz"]])
+        rows.append(["late cycles", summary["late_cycles"]])
+    if "recording" in summary:
+        r = summary["recording"]
+        rows.append(["recording", f"{r['messages']} messages, {r['sequence_gaps']} gaps, "
+                     f"{r['path']}"])
+    if summary.get("error"):
+        rows.append(["error", summary["error"]])
+    return table(["", ""], rows)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("report", help="rebuild a launched run's summary and plots from its "
+                       "recording")
+    p.add_argument("run_dir", type=Path, metavar="RUN_DIR",
+                   help="the launch's output directory (holding recording.mcap)")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.set_defaults(func=cmd_report)
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    path = args.run_dir / "recording.mcap"
+    if not args.run_dir.is_dir():
+        raise ReportError(f"{args.run_dir}: not a directory")
+    summary = summarise(path, args.run_dir, run_config(args.run_dir))
+    print(json.dumps(summary, indent=2) if args.json else text(summary))
+    return 0
+

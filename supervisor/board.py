@@ -1,0 +1,111 @@
+"""What every supervisor board process shares: its session, its liveliness token, its loops.
+
+A board is a few read -> update -> write cycles, each run over and over on its own thread and
+each blocked in a subscriber's `recv()` until its input arrives (the fastest way to receive in
+zenoh-python, shared/reference/zenoh-facts.md). A blocked `recv()` never returns to the
+interpreter for a signal, so the main thread keeps the signals: it waits for SIGINT/SIGTERM (or
+a loop that died), then lets each loop finish its cycle, calls the board's `shutdown` (its last
+words on the bus), and closes the session, which wakes any loop still blocked in `recv()`.
+
+The liveliness token `proc/<role>/alive` is declared once the board's subscriptions exist, so
+"alive" means "receiving".
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import threading
+import traceback
+from collections.abc import Callable, Sequence
+from typing import Any, Protocol
+
+import zenoh
+
+from handarm.protocol import keys, session
+from handarm.signals import StopFlag
+
+Cycle = Callable[[], None]
+JOIN_S = 1.0  # how long a loop may take to finish its cycle once asked to stop
+
+
+class Inputs:
+    """A board's subscribers, undeclared before its session closes: a loop that has stopped
+    leaves its FIFO channel undrained, zenoh's receiving task then blocks on it, and
+    `session.close()` waits for that task forever (a hang seen at every stop of servo_comm).
+    A subscriber still borrowed by a loop blocked in `recv()` is skipped: its channel is empty.
+    """
+
+    def __init__(self) -> None:
+        self._subs: list[Any] = []
+
+    def add(self, sub: Any) -> Any:
+        self._subs.append(sub)
+        return sub
+
+    def close(self) -> None:
+        for sub in self._subs:
+            with contextlib.suppress(RuntimeError, zenoh.ZError):
+                sub.undeclare()
+
+
+class Board(Protocol):
+    role: str
+    inputs: Inputs
+
+    def cycles(self) -> Sequence[Cycle]:
+        """The loops of the board; each call runs one cycle (it may block in recv)."""
+        ...
+
+    def shutdown(self) -> None:
+        """Last words on the bus before the session closes (may be empty)."""
+        ...
+
+
+def _loop(name: str, cycle: Cycle, stop: StopFlag, failures: list[str],
+          log: logging.Logger) -> None:
+    try:
+        while not stop.is_set():
+            cycle()
+    except zenoh.ZError:
+        if not stop.is_set():  # a closed session while stopping is the normal wake-up
+            failures.append(f"{name}: {traceback.format_exc()}")
+    except Exception:
+        failures.append(f"{name}: {traceback.format_exc()}")
+    finally:
+        if not stop.is_set():
+            log.error("loop %s ended", name)
+        stop.set()
+
+
+def serve(role: str, zconfig: zenoh.Config, build: Callable[[zenoh.Session], Board],
+          deployment: str, stop: StopFlag, log: logging.Logger) -> int:
+    """Run a board until a signal or a failure; 0 on a clean stop, 1 if a loop failed."""
+    failures: list[str] = []
+    with session.open_session(zconfig) as zs:
+        board = build(zs)
+        token = session.declare_token(zs, keys.key(deployment, keys.stream("proc/{role}/alive"),
+                                                   role=role))
+        threads = [threading.Thread(target=_loop, args=(f"{role}.{i}", c, stop, failures, log),
+                                    name=f"{role}-loop{i}", daemon=True)
+                   for i, c in enumerate(board.cycles())]
+        for t in threads:
+            t.start()
+        log.info("up: %d loop(s)", len(threads))
+        try:
+            while not stop.wait(0.05):
+                pass
+            for t in threads:
+                t.join(JOIN_S)
+            board.shutdown()
+        finally:
+            token.undeclare()
+            board.inputs.close()
+        # leaving the with-block closes the session: it wakes loops still blocked in recv()
+    for t in threads:
+        t.join(JOIN_S)
+    for failure in failures:
+        log.error("%s", failure.rstrip())
+    log.info("stopped (%s)", f"signal {stop.signal}" if stop.signal else
+             "a loop failed" if failures else "asked to")
+    return 1 if failures else 0

@@ -1,0 +1,276 @@
+"""Board 3, kinematics: the report's solver at a fixed rate on the bus.
+
+One loop, driven by the system state (the hardware's clock sets the rate; `rate_hz` takes
+every k-th servo tick): read the newest SystemState, the newest FilteredForces and any
+operator command; update with `Kinematics.step` (pure: solver.step on the set-point's own
+joint vector q_s, then q_s += T qdot); write the JointSetpoint (origin_ns of the state, so
+that latency is measured from the controllers' sample) and the SolverDiagnostics.
+
+Until the first task arrives (`handarm ctl task`, or the launch's scenario) the board sends
+nothing: the controllers stay READY, holding, with no watchdog to trip while the other
+processes are still starting. Bumpless: q_s is seeded from the controllers' held position
+(SystemState.q_cmd in READY, the
+measured position at start and after every reset) whenever the system leaves STARTING or
+SAFE_HOLD; no set-point is sent outside READY and RUNNING. The task's clock runs only while
+the system runs, and a new task or behaviour starts from the current set-point.
+
+A cycle is late when it starts more than one period after the state it serves was sampled,
+or when a state it should have served was skipped.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from handarm.config import Config
+from handarm.kinematics import gains, models, solver
+from handarm.kinematics.models import Model, TaskKind
+from handarm.kinematics.solver import Diagnostics, SolverParams
+from handarm.protocol import keys, session
+from handarm.protocol import messages as msg
+from handarm.protocol.codec import DecodeStats, Encoder
+from handarm.signals import StopFlag
+
+from . import board
+from .task import MODEL_JOINTS, Task, TaskError, TaskLaw, parse
+
+ROLE = "kinematics"
+
+
+def decimation(rate_hz: float, tick_s: float) -> int:
+    """Servo ticks per kinematics cycle; the rate must divide the servo rate."""
+    k = round(1.0 / (rate_hz * tick_s))
+    if k < 1 or abs(k * rate_hz * tick_s - 1.0) > 1e-9:
+        raise ValueError(f"kinematics rate {rate_hz:g} Hz must divide the servo rate "
+                         f"{1.0 / tick_s:g} Hz (emulator.tick_s)")
+    return k
+
+
+@dataclass
+class StepResult:
+    q: np.ndarray  # 15-joint set-point
+    qdot: np.ndarray
+    diag: Diagnostics
+    x_d: np.ndarray
+
+
+class Kinematics:
+    """The board's pure core: task, solver state and set-point integration (no I/O)."""
+
+    def __init__(self, params: SolverParams, task: Task | None) -> None:
+        self.base_params = params
+        self.params = params
+        self.q = np.zeros(msg.SYSTEM_JOINTS)
+        self.qdot = np.zeros(msg.SYSTEM_JOINTS)
+        self.seeded = False
+        self.task_t = 0.0
+        self._segment = 0
+        self.task: Task | None = None
+        self.law: TaskLaw | None = None
+        if task is not None:
+            self._set_task(task)
+
+    def _set_task(self, task: Task) -> None:
+        self.task = task
+        self.model: Model = models.get(task.model)
+        self.joints = MODEL_JOINTS[task.model]
+        self.params = replace(self.base_params, behaviour=task.behaviour or
+                              self.base_params.behaviour)
+        self.ws = solver.make_workspace(self.model)
+        self.meas_data = self.model.make_data()
+        self.state = solver.initial_state(self.model)
+        self.law: TaskLaw | None = None  # started at the next step, from the set-point
+        self.task_t = 0.0
+
+    def new_task(self, task: Task) -> None:
+        """Take a task (it starts from the current set-point at the next step)."""
+        self._set_task(task)
+
+    def set_behaviour(self, name: str) -> None:
+        gains.policy(name)  # ValueError for an unknown one
+        self.params = replace(self.params, behaviour=name)
+        self._segment += 1  # releases the alpha latch (gains.py)
+        if self.law is not None:
+            self.law.segment = self._segment
+
+    def seed(self, q_held: np.ndarray) -> None:
+        """Bumpless (re)start from the controllers' held position."""
+        self.q[:] = q_held
+        self.qdot[:] = 0.0
+        self.state = solver.initial_state(self.model)
+        self.law = None
+        self.seeded = True
+
+    def step(self, force: np.ndarray) -> StepResult:
+        """One cycle: solve at q_s, integrate; `force` = the model's sensed task force."""
+        assert self.task is not None, "no task yet"
+        j, model = self.joints, self.model
+        q_s = self.q[j]
+        if self.law is None:
+            self._segment += 1
+            x0 = model.kinematics(q_s, self.ws.data)[0]
+            self.law = TaskLaw(self.task, model, x0, self._segment)
+        dt = self.params.dt
+        x_d = self.law.at(self.task_t).x  # what f(q_s) should be now (the simulations' x_d)
+        qdot, self.state, diag = solver.step(model, self.state, q_s,
+                                             self.law.at(self.task_t + dt), force,
+                                             self.params, self.ws)
+        self.q[j] = solver.integrate(q_s, qdot, dt)
+        self.qdot[j] = qdot
+        self.task_t += dt
+        return StepResult(q=self.q, qdot=self.qdot, diag=diag, x_d=x_d)
+
+    def measured(self, q_meas: np.ndarray) -> np.ndarray:
+        """f(q_measured) of the task's model (a copy)."""
+        return self.model.kinematics(q_meas[self.joints], self.meas_data)[0].copy()
+
+    def task_force(self, tips: np.ndarray) -> np.ndarray:
+        """The sensed force in the model's task coordinates (point tasks: fingertip 1)."""
+        F = np.zeros(self.model.m)
+        if self.model.kind is TaskKind.POINT:
+            F[list(self.model.layout.position)] = tips[:3]
+        return F
+
+
+def warm_up(params: SolverParams) -> int:
+    """Run every path of the solver once per model before going live: numba compiles (or
+    loads from its cache) each kernel at its first call, and a first call in the loop (the
+    latch handover at ~1.5 s into Figs. 11-13's line) stalled it for 100+ ms: a watchdog
+    trip.
+    Returns the steps run."""
+    steps = 0
+    for name in MODEL_JOINTS:
+        model = models.get(name)
+        q0 = np.zeros(msg.SYSTEM_JOINTS)
+        q0[MODEL_JOINTS[name]] = model.q0
+        tasks = [Task(name="warm-up", kind="line", model=name, length_m=0.15, duration_s=5.0,
+                      direction=(0.0, 1.0, 0.0) if model.kind is TaskKind.POINT else
+                      (0.0, 0.0, 1.0))]
+        if model.kind is TaskKind.POINT:
+            tasks.append(Task(name="warm-up", kind="force", model=name, force_N=1.0))
+        for task in tasks:
+            for behaviour in ("basic", "finger-first"):
+                core = Kinematics(replace(params, behaviour=behaviour), task)
+                core.seed(q0)
+                for _ in range(round((1.6 if task.kind == "line" else 0.3) / params.dt)):
+                    core.step(core.task_force(np.full(9, 0.5)))
+                    steps += 1
+    return steps
+
+
+class KinematicsBoard:
+    role = ROLE
+
+    def __init__(self, cfg: Config, zs: zenoh.Session, log: logging.Logger) -> None:
+        self.inputs = board.Inputs()
+        d, self.log = cfg.bus.deployment, log
+        rate = cfg.supervisor.kinematics.rate_hz
+        self.every = decimation(rate, cfg.emulator.tick_s)
+        self.period_ns = round(1e9 / rate)
+        params = replace(cfg.solver, dt=1.0 / rate)
+        started = time.monotonic()
+        log.info("warmed up: %d solver steps in %.1f s", warm_up(params),
+                 time.monotonic() - started)
+        self.core = Kinematics(params, None)
+        self.stats = {name: DecodeStats() for name in ("state", "forces", "ops")}
+        self.tips = np.zeros(9)
+        self.forces_ok = False
+        self.last_tick = -1
+        self.late = self.n_cycles = 0
+        self.mode = "STARTING"
+        streams = {rel: keys.stream(rel) for rel in ("sys/state", "sys/forces", "ops/command",
+                                                     "sys/setpoint", "sys/diag")}
+        self.sub_state = self.inputs.add(session.declare_subscriber(
+            zs, streams["sys/state"], keys.key(d, streams["sys/state"])))
+        self.sub_forces = self.inputs.add(session.declare_subscriber(
+            zs, streams["sys/forces"], keys.key(d, streams["sys/forces"])))
+        self.sub_ops = self.inputs.add(session.declare_subscriber(
+            zs, streams["ops/command"], keys.key(d, streams["ops/command"])))
+        self.pub_setpoint = session.declare_publisher(zs, streams["sys/setpoint"],
+                                                      keys.key(d, streams["sys/setpoint"]))
+        self.pub_diag = session.declare_publisher(zs, streams["sys/diag"],
+                                                  keys.key(d, streams["sys/diag"]))
+        self.enc_setpoint = Encoder(msg.JOINT_SETPOINT, ROLE)
+        self.enc_diag = Encoder(msg.SOLVER_DIAGNOSTICS, ROLE)
+
+    def cycles(self) -> list[board.Cycle]:
+        return [self.cycle]
+
+    def shutdown(self) -> None:
+        """Nothing to say: the set-points stop, servo_comm sees the token go."""
+
+    # ---------------------------------------------------------------- read
+
+    def cycle(self) -> None:
+        sample = self.sub_state.recv()
+        started = time.monotonic_ns()
+        m = self.stats["state"].decode(msg.SYSTEM_STATE, sample.payload.to_bytes())
+        self._drain_forces()
+        self._drain_ops()
+        if m is None or m["tick"] % self.every:
+            return
+        self._count_late(m, started)
+        previous, self.mode = self.mode, m["mode"]
+        if self.mode not in ("READY", "RUNNING") or self.core.task is None:
+            self.core.seeded = False
+            return
+        if not self.core.seeded or previous not in ("READY", "RUNNING"):
+            self.core.seed(m["q_cmd"])
+            self.log.info("seeded at tick %d (system %s)", m["tick"], self.mode)
+        self._write(m, self.core.step(self.core.task_force(self.tips)))
+
+    def _count_late(self, m: dict[str, Any], started: int) -> None:
+        self.n_cycles += 1
+        skipped = self.last_tick >= 0 and m["tick"] - self.last_tick > self.every
+        if skipped or started - m["origin_ns"] > self.period_ns:
+            self.late += 1
+        self.last_tick = m["tick"]
+
+    def _drain_forces(self) -> None:
+        sample = self.sub_forces.try_recv()  # a ring of depth 1: the newest
+        if sample is not None:
+            f = self.stats["forces"].decode(msg.FILTERED_FORCES, sample.payload.to_bytes())
+            if f is not None:
+                self.tips = f["tips"]
+
+    def _drain_ops(self) -> None:
+        while (sample := self.sub_ops.try_recv()) is not None:
+            m = self.stats["ops"].decode(msg.OPERATOR_COMMAND, sample.payload.to_bytes())
+            if m is None:
+                continue
+            try:
+                if m["command"] == "task":
+                    task = parse(m["argument"])
+                    self.core.new_task(task)
+                    self.log.info("task %s (%s, %s)", task.name, task.kind, task.model)
+                elif m["command"] == "behaviour":
+                    self.core.set_behaviour(m["argument"])
+                    self.log.info("behaviour %s", m["argument"])
+            except (TaskError, ValueError) as e:
+                self.log.error("operator %s refused: %s", m["command"], e)
+
+    # ---------------------------------------------------------------- write
+
+    def _write(self, m: dict[str, Any], r: StepResult) -> None:
+        core, d = self.core, r.diag
+        assert core.task is not None
+        self.pub_setpoint.put(self.enc_setpoint.encode(
+            {"tick": m["tick"], "q": r.q, "qdot": r.qdot}, origin_ns=m["origin_ns"]))
+        self.pub_diag.put(self.enc_diag.encode({
+            "tick": m["tick"], "task": core.task.name, "behaviour": core.params.behaviour,
+            "task_t": core.task_t, "done": core.law is not None and core.law.done(core.task_t),
+            "x_d": r.x_d, "x": d.x, "x_meas": core.measured(m["q"]), "e": d.e,
+            "e_norm": d.e_norm, "alpha": d.alpha, "lam": d.lam, "latched": d.latched,
+            "stuck": d.stuck, "damped": d.damped, "velocity_scale": d.velocity_scale,
+            "late": self.late, "cycles": self.n_cycles}, origin_ns=m["origin_ns"]))
+
+
+def run(cfg: Config, zconfig: zenoh.Config, stop: StopFlag, log: logging.Logger) -> int:
+    return board.serve(ROLE, zconfig, lambda zs: KinematicsBoard(cfg, zs, log),
+                       cfg.bus.deployment, stop, log)

@@ -1,0 +1,423 @@
+"""Board 1, servo communication: the only process that commands the controllers.
+
+Three loops (board.serve), each read -> update -> write:
+
+- upstream (per servo tick): the three ControllerStates -> `Assembly` -> one SystemState
+  (origin_ns kept: latency is measured from the controllers' sample);
+- downstream (per kinematics set-point): JointSetpoint -> `SetpointGuard` (the last line of
+  defence: joint limits, velocity limits, jumps) -> three SetPoints at the controllers'
+  set-point period; a refused set-point puts the system in safe hold;
+- supervision (100 Hz): controller statuses, liveliness of controllers and boards, state age,
+  operator commands -> `Supervisor` -> controller commands (estop, reset) and SystemStatus.
+
+System modes: STARTING (a controller or a required board missing), READY (every controller
+READY or RUNNING), RUNNING (all RUNNING), SAFE_HOLD (latched fault: one controller faulted,
+lost or silent, a board lost, a refused set-point, an operator estop; every controller is
+sent estop). Leaving SAFE_HOLD needs an operator reset, accepted only once the fault's cause
+is gone; servo_comm then resets each controller (retrying until it is at standstill) and the
+system is READY when all are.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from handarm.config import Config
+from handarm.kinematics import models
+from handarm.protocol import keys, session
+from handarm.protocol import messages as msg
+from handarm.protocol.codec import DecodeStats, Encoder, SeqTracker
+from handarm.signals import StopFlag
+
+from . import board
+from .params import ServoCommParams
+
+ROLE = "servo_comm"
+CONTROLLERS = msg.CONTROLLERS
+SLICES = msg.CONTROLLER_SLICES
+
+
+# ------------------------------------------------------------------------------------ pure parts
+
+
+class Assembly:
+    """Collects the three controllers' states of one tick into the 15-joint system state."""
+
+    def __init__(self) -> None:
+        n = msg.SYSTEM_JOINTS
+        self.q, self.qdot, self.q_cmd = np.zeros(n), np.zeros(n), np.zeros(n)
+        self.ticks = dict.fromkeys(CONTROLLERS, -1)
+        self.modes = dict.fromkeys(CONTROLLERS, "INIT")
+        self.origin_ns = 0
+        self.published_tick = -1
+
+    def add(self, m: dict[str, Any]) -> int | None:
+        """Take one decoded ControllerState; the tick once all three hold it, else None."""
+        c, sl = m["controller"], SLICES[m["controller"]]
+        self.q[sl], self.qdot[sl], self.q_cmd[sl] = m["q"], m["qdot"], m["q_cmd"]
+        self.ticks[c], self.modes[c] = m["tick"], m["mode"]
+        if c == CONTROLLERS[0]:
+            self.origin_ns = m["origin_ns"]
+        tick = m["tick"]
+        if tick > self.published_tick and all(t == tick for t in self.ticks.values()):
+            self.published_tick = tick
+            return tick
+        return None
+
+    def modes_text(self) -> str:
+        return ",".join(self.modes[c] for c in CONTROLLERS)
+
+
+class SetpointGuard:
+    """The last line of defence on every outgoing set-point (15-joint system order)."""
+
+    def __init__(self, qlim: np.ndarray, qdot_max: np.ndarray, tick_s: float,
+                 margin: float) -> None:
+        self.qlim, self.qdot_max, self.tick_s, self.margin = qlim, qdot_max, tick_s, margin
+        self._previous: tuple[int, np.ndarray] | None = None
+
+    def forget(self) -> None:
+        """After a reset the controllers themselves check the first set-point (= hold_q)."""
+        self._previous = None
+
+    def check(self, tick: int, q: np.ndarray, qdot: np.ndarray) -> str | None:
+        """None if the set-point may go out, else why not (it is then not remembered)."""
+        low, high = q < self.qlim[0], q > self.qlim[1]
+        if low.any() or high.any():
+            j = int(np.flatnonzero(low | high)[0])
+            return f"joint {j} position {q[j]:.4f} outside [{self.qlim[0, j]:.4f}, " \
+                   f"{self.qlim[1, j]:.4f}] rad"
+        fast = np.abs(qdot) > self.qdot_max
+        if fast.any():
+            j = int(np.flatnonzero(fast)[0])
+            return f"joint {j} velocity {qdot[j]:.3f} above {self.qdot_max[j]:.3f} rad/s"
+        if self._previous is not None:
+            tick0, q0 = self._previous
+            if tick <= tick0:
+                return f"tick {tick} not after the previous set-point's {tick0}"
+            step = self.qdot_max * ((tick - tick0) * self.tick_s * self.margin) + 1e-12
+            jump = np.abs(q - q0) > step
+            if jump.any():
+                j = int(np.flatnonzero(jump)[0])
+                return f"joint {j} jumps {q[j] - q0[j]:+.4f} rad in {tick - tick0} tick(s) " \
+                       f"(at most {step[j]:.4f})"
+        self._previous = (tick, q.copy())
+        return None
+
+
+@dataclass
+class Supervisor:
+    """The system mode from the controllers, the boards and the operator (no I/O, no clock:
+    `update(now_s)` returns the controller commands to send)."""
+
+    params: ServoCommParams
+    mode: str = "STARTING"
+    fault: str = ""
+    controller_modes: dict[str, str] = field(default_factory=lambda: dict.fromkeys(
+        CONTROLLERS, "INIT"))
+    controller_faults: dict[str, str] = field(default_factory=lambda: dict.fromkeys(
+        CONTROLLERS, "none"))
+    last_state_s: dict[str, float] = field(default_factory=dict)
+    alive: set[str] = field(default_factory=set)  # controllers and boards holding a token
+    seen: set[str] = field(default_factory=set)  # ... that ever held one
+    generation: int = 0  # +1 on every reset and every fault: the guard forgets on a change
+    _estop_sent_s: float = -1.0
+    _reset_started_s: float | None = None
+    _reset_sent_s: float = -1.0
+
+    def trip(self, fault: str) -> None:
+        """Latch a fault (the first one is kept as the reason)."""
+        if self.mode != "SAFE_HOLD":
+            self.fault = fault
+            self.mode = "SAFE_HOLD"
+            self._reset_started_s = None
+            self._estop_sent_s = -1.0
+            self.generation += 1
+
+    def request_reset(self, now_s: float) -> str | None:
+        """An operator reset; None if taken, else why it is refused."""
+        if self.mode != "SAFE_HOLD":
+            return f"nothing to reset (system {self.mode})"
+        cause = self._missing(now_s)
+        if cause:
+            return f"cannot reset: {cause}"
+        self._reset_started_s = now_s
+        self._reset_sent_s = -1.0
+        return None
+
+    def _missing(self, now_s: float) -> str:
+        for c in CONTROLLERS:
+            if c not in self.alive:
+                return f"controller {c} is not alive"
+            age = now_s - self.last_state_s.get(c, -1e9)
+            if age > self.params.state_timeout_s:
+                return f"controller {c} silent for {age * 1e3:.0f} ms"
+        for role in self.params.required:
+            if role not in self.alive:
+                return f"board {role} is not alive"
+        return ""
+
+    def update(self, now_s: float) -> list[tuple[str, str, str]]:
+        """One supervision step: (controller, command, reason) to send."""
+        commands: list[tuple[str, str, str]] = []
+        if self.mode != "SAFE_HOLD":
+            self._check_faults(now_s)
+        if self.mode == "SAFE_HOLD":
+            if self._reset_started_s is not None:
+                return self._resetting(now_s)
+            if now_s - self._estop_sent_s >= 0.1:  # until every controller holds
+                commands = [(c, "estop", self.fault) for c in CONTROLLERS
+                            if self.controller_modes[c] != "SAFE_HOLD" and c in self.alive]
+                self._estop_sent_s = now_s
+            return commands
+        modes = set(self.controller_modes.values())
+        if self._missing(now_s) or not modes <= {"READY", "RUNNING"}:
+            self.mode = "STARTING"
+        else:
+            self.mode = "RUNNING" if modes == {"RUNNING"} else "READY"
+        return commands
+
+    def _check_faults(self, now_s: float) -> None:
+        for c in CONTROLLERS:
+            if self.controller_modes[c] == "SAFE_HOLD":
+                return self.trip(f"controller {c}: {self.controller_faults[c]}")
+        watched = {*CONTROLLERS, *self.params.required}
+        for name in sorted((self.seen - self.alive) & watched):
+            kind = "controller" if name in CONTROLLERS else "board"
+            return self.trip(f"{kind} {name} lost")
+        if self.mode != "STARTING":  # a controller that falls silent once the system ran
+            for c in CONTROLLERS:
+                age = now_s - self.last_state_s.get(c, now_s)
+                if age > self.params.state_timeout_s:
+                    return self.trip(f"controller {c} silent for {age * 1e3:.0f} ms")
+        return None
+
+    def _resetting(self, now_s: float) -> list[tuple[str, str, str]]:
+        assert self._reset_started_s is not None
+        if all(m == "READY" for m in self.controller_modes.values()):
+            self.mode, self.fault = "READY", ""
+            self._reset_started_s = None
+            self.generation += 1
+            return []
+        if now_s - self._reset_started_s > self.params.reset_timeout_s:
+            self.fault = f"{self.fault} (reset timed out: not every controller reached " \
+                         "standstill)"
+            self._reset_started_s = None
+            return []
+        if now_s - self._reset_sent_s < 0.05:
+            return []
+        self._reset_sent_s = now_s
+        return [(c, "reset", "operator reset") for c in CONTROLLERS
+                if self.controller_modes[c] == "SAFE_HOLD"]
+
+
+# ------------------------------------------------------------------------------------ the board
+
+
+def _subscriber(zs: zenoh.Session, deployment: str, rel: str) -> zenoh.Subscriber[Any]:
+    s = keys.stream(rel)
+    return session.declare_subscriber(zs, s, keys.wildcard(deployment, s))
+
+
+class ServoComm:
+    role = ROLE
+
+    def __init__(self, cfg: Config, zs: zenoh.Session, log: logging.Logger) -> None:
+        self.inputs = board.Inputs()
+        d, self.log, self.params = cfg.bus.deployment, log, cfg.supervisor.servo_comm
+        self.session = zs
+        model = models.get("hand-arm")
+        self.guard = SetpointGuard(model.qlim, model.qdot_max, cfg.emulator.tick_s,
+                                   self.params.jump_margin)
+        self.tick_s = cfg.emulator.tick_s
+        self.supervisor = Supervisor(self.params)
+        self.assembly = Assembly()
+        self.lock = threading.Lock()  # the supervisor's state: supervision vs. the others
+        self.stats = {name: DecodeStats() for name in ("state", "status", "setpoint", "ops")}
+        self.setpoint_seq = SeqTracker()
+        self.period_ticks = 0  # the controllers' set-point period (from their status)
+        self.next_due = 0
+        self.guard_generation = -1
+        self.forwarded = self.rejected = 0
+        self._status_changed = True
+        # inputs
+        self.sub_state = self.inputs.add(_subscriber(zs, d, "ctrl/{controller}/state"))
+        self.sub_status = self.inputs.add(_subscriber(zs, d, "ctrl/{controller}/status"))
+        self.sub_setpoint = self.inputs.add(_subscriber(zs, d, "sys/setpoint"))
+        self.sub_ops = self.inputs.add(_subscriber(zs, d, "ops/command"))
+        liveliness = zs.liveliness()
+        self.sub_alive = [self.inputs.add(
+            liveliness.declare_subscriber(keys.wildcard(d, keys.stream(rel)), history=True,
+                                          handler=zenoh.handlers.FifoChannel(256)))
+            for rel in ("ctrl/{controller}/alive", "proc/{role}/alive")]
+        # outputs
+        st = keys.stream("sys/state")
+        self.pub_state = session.declare_publisher(zs, st, keys.key(d, st))
+        self.enc_state = Encoder(msg.SYSTEM_STATE, ROLE)
+        ss = keys.stream("sys/status")
+        self.pub_status = session.declare_publisher(zs, ss, keys.key(d, ss))
+        self.enc_status = Encoder(msg.SYSTEM_STATUS, ROLE)
+        sp, cm = keys.stream("ctrl/{controller}/setpoint"), keys.stream("ctrl/{controller}/command")
+        self.pub_setpoint = {c: session.declare_publisher(zs, sp, keys.key(d, sp, c))
+                             for c in CONTROLLERS}
+        self.enc_setpoint = {c: Encoder(msg.SETPOINT, ROLE) for c in CONTROLLERS}
+        self.pub_command = {c: session.declare_publisher(zs, cm, keys.key(d, cm, c))
+                            for c in CONTROLLERS}
+        self.enc_command = {c: Encoder(msg.CONTROLLER_COMMAND, ROLE) for c in CONTROLLERS}
+        self._status_every = 1.0 / self.params.status_hz
+        self._status_sent_s = -1.0
+
+    def cycles(self) -> list[board.Cycle]:
+        return [self.upstream, self.downstream, self.supervise]
+
+    # ---------------------------------------------------------------- upstream: states
+
+    def upstream(self) -> None:
+        sample = self.sub_state.recv()
+        while sample is not None:
+            self._take_state(sample)
+            sample = self.sub_state.try_recv()
+
+    def _take_state(self, sample: zenoh.Sample) -> None:
+        c = str(sample.key_expr).split("/")[-2]
+        if c not in SLICES:
+            return
+        m = self.stats["state"].decode(msg.CONTROLLER_STATE, sample.payload.to_bytes(),
+                                       msg.CONTROLLER_JOINTS[c])
+        if m is None or m["controller"] != c:
+            return
+        a = self.assembly
+        tick = a.add(m)
+        with self.lock:
+            self.supervisor.last_state_s[c] = time.monotonic()
+            self.supervisor.controller_modes[c] = m["mode"]
+            mode = self.supervisor.mode
+        if tick is not None:
+            self.pub_state.put(self.enc_state.encode({
+                "tick": tick, "q": a.q, "qdot": a.qdot, "q_cmd": a.q_cmd,
+                "modes": a.modes_text(), "mode": mode}, origin_ns=a.origin_ns))
+
+    # ---------------------------------------------------------------- downstream: set-points
+
+    def downstream(self) -> None:
+        sample = self.sub_setpoint.recv()
+        m = self.stats["setpoint"].decode(msg.JOINT_SETPOINT, sample.payload.to_bytes())
+        if m is None or self.setpoint_seq.check(m) == "stale":
+            return
+        with self.lock:
+            mode, generation = self.supervisor.mode, self.supervisor.generation
+        if mode not in ("READY", "RUNNING") or self.period_ticks == 0:
+            return
+        if generation != self.guard_generation:
+            self.guard.forget()
+            self.guard_generation = generation
+            self.next_due = 0
+        tick = m["tick"]
+        if tick < self.next_due:
+            return  # the controllers take one set-point per period: the newest at its start
+        why = self.guard.check(tick, m["q"], m["qdot"])
+        if why is not None:
+            self.rejected += 1
+            with self.lock:
+                self.supervisor.trip(f"set-point refused: {why}")
+            self.log.error("set-point of tick %d refused: %s", tick, why)
+            return
+        self.next_due = (tick // self.period_ticks + 1) * self.period_ticks
+        for c in CONTROLLERS:
+            sl = SLICES[c]
+            self.pub_setpoint[c].put(self.enc_setpoint[c].encode(
+                {"controller": c, "q": m["q"][sl], "qdot": m["qdot"][sl]},
+                origin_ns=m["origin_ns"]))
+        self.forwarded += 1
+
+    # ---------------------------------------------------------------- supervision
+
+    def supervise(self) -> None:
+        time.sleep(1.0 / self.params.supervise_hz)
+        now = time.monotonic()
+        with self.lock:
+            before = (self.supervisor.mode, self.supervisor.fault)
+            self._drain_status()
+            self._drain_alive()
+            self._drain_ops(now)
+            commands = self.supervisor.update(now)
+            after = (self.supervisor.mode, self.supervisor.fault)
+        if after != before:
+            self.log.warning("system %s%s", after[0], f": {after[1]}" if after[1] else "")
+            self._status_changed = True
+        for c, command, reason in commands:
+            self._command(c, command, reason)
+        if self._status_changed or now - self._status_sent_s >= self._status_every:
+            self._publish_status(now)
+
+    def _drain_status(self) -> None:
+        while (sample := self.sub_status.try_recv()) is not None:
+            c = str(sample.key_expr).split("/")[-2]
+            m = self.stats["status"].decode(msg.CONTROLLER_STATUS, sample.payload.to_bytes(),
+                                            msg.CONTROLLER_JOINTS.get(c))
+            if m is None or m["controller"] != c:
+                continue
+            self.supervisor.controller_modes[c] = m["mode"]
+            self.supervisor.controller_faults[c] = m["fault"]
+            period = round(m["setpoint_period_ms"] * 1e-3 / self.tick_s)
+            if period >= 1:
+                self.period_ticks = period
+
+    def _drain_alive(self) -> None:
+        for sub in self.sub_alive:
+            while (sample := sub.try_recv()) is not None:
+                parts = str(sample.key_expr).split("/")
+                name = parts[-2]
+                if sample.kind == zenoh.SampleKind.PUT:
+                    self.supervisor.alive.add(name)
+                    self.supervisor.seen.add(name)
+                else:
+                    self.supervisor.alive.discard(name)
+                    self.log.warning("%s %s: liveliness token gone",
+                                     "controller" if parts[-3] == "ctrl" else "process", name)
+
+    def _drain_ops(self, now: float) -> None:
+        while (sample := self.sub_ops.try_recv()) is not None:
+            m = self.stats["ops"].decode(msg.OPERATOR_COMMAND, sample.payload.to_bytes())
+            if m is None:
+                continue
+            if m["command"] == "estop":
+                self.log.warning("operator estop (%s)", m["argument"] or "no reason given")
+                self.supervisor.trip("operator estop")
+            elif m["command"] == "reset":
+                refused = self.supervisor.request_reset(now)
+                self.log.warning("operator reset %s", refused or "taken")
+
+    def _command(self, c: str, command: str, reason: str) -> None:
+        self.pub_command[c].put(self.enc_command[c].encode(
+            {"controller": c, "command": command, "reason": reason[:200]}))
+
+    def _publish_status(self, now: float) -> None:
+        with self.lock:
+            s = self.supervisor
+            fields = {"mode": s.mode, "fault": s.fault[:200], "modes": ",".join(
+                s.controller_modes[c] for c in CONTROLLERS), "forwarded": self.forwarded,
+                "rejected": self.rejected}
+        self.pub_status.put(self.enc_status.encode(fields))
+        self._status_changed = False
+        self._status_sent_s = now
+
+    def shutdown(self) -> None:
+        """A controlled stop: every controller to safe hold before the session closes."""
+        with self.lock:
+            self.supervisor.trip("servo_comm stopping")
+        for c in CONTROLLERS:
+            self._command(c, "estop", "servo_comm stopping")
+        self._publish_status(time.monotonic())
+
+
+def run(cfg: Config, zconfig: zenoh.Config, stop: StopFlag, log: logging.Logger) -> int:
+    return board.serve(ROLE, zconfig, lambda zs: ServoComm(cfg, zs, log), cfg.bus.deployment,
+                       stop, log)

@@ -1,0 +1,99 @@
+"""The whole system launched (real router, real processes), as a user runs it.
+
+CI shares its two cores: the watchdog is 100 ms here (EtherCAT's default; the benchmark and
+the default configuration run 20 ms), and the line is shortened to keep the suite quick.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from handarm.deploy import recording
+
+LAUNCH = [sys.executable, "-m", "handarm.cli", "launch"]
+CI = ["--set", "emulator.watchdog_s=0.1"]
+TIMEOUT_S = 300
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+def test_puma_finger_line_on_the_bus(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    proc = subprocess.run([*LAUNCH, "--scenario", "puma-finger-line", "--out", str(out),
+                           "--json", *CI, "--set", "scenarios.puma_finger_line.duration_s=3.0",
+                           "--set", "scenarios.puma_finger_line.hold_s=0.5"],
+                          capture_output=True, text=True, timeout=TIMEOUT_S)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    s = json.loads(proc.stdout)
+    assert s["processes"] == dict.fromkeys(
+        ("kinematics", "force_acq", "servo_comm", "emulator", "recorder", "router"), 0)
+    # the algorithm's own error |x_d - f(q_s)| and the report's behaviour (Figs. 11-13)
+    assert s["tracking"]["max_error_m"] < 2e-3
+    m = s["metrics"]
+    assert m["latch_time_s"] is not None and m["arm_start_time_s"] >= m["latch_time_s"] - 0.01
+    assert max(abs(v) for v in m["finger_final_offset_rad"]) < 1e-3  # finger restored
+    assert s["tracking"]["measured_max_error_m"] > 0 and s["tracking"]["lag_bound_m"] > 0
+    assert s["latency_us"]["count"] > 1000 and s["loop_rate_hz"] > 0
+    # the recording: every message, no gap, readable with the mcap package's reader
+    r = s["recording"]
+    assert r["sequence_gaps"] == 0 and r["messages"] > 10_000
+    topics: dict[str, int] = {}
+    for topic, _, _ in recording.messages(Path(r["path"])):
+        topics[topic] = topics.get(topic, 0) + 1
+    assert sum(topics.values()) == r["messages"]
+    assert topics["handarm/default/sys/setpoint"] == topics["handarm/default/sys/diag"]
+    assert {t.split("/", 2)[2] for t in topics} >= {
+        "ctrl/puma/state", "ctrl/hand_b/setpoint", "sensors/raw", "sys/state", "sys/forces",
+        "sys/setpoint", "sys/diag", "sys/status", "truth", "ops/command"}
+    # `handarm report` rebuilds the same summary from the recording alone
+    again = subprocess.run([sys.executable, "-m", "handarm.cli", "report", str(out), "--json"],
+                           capture_output=True, text=True, timeout=TIMEOUT_S)
+    assert again.returncode == 0, again.stderr
+    rebuilt = json.loads(again.stdout)
+    assert rebuilt["tracking"] == s["tracking"]
+    assert (out / "task.png").stat().st_size > 10_000
+
+
+def test_a_killed_process_ends_the_run_in_safe_hold(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    proc = subprocess.Popen([*LAUNCH, "--scenario", "hold", "--duration", "60", "--out",
+                             str(out), "--json", "--no-plots", *CI],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        end = time.monotonic() + TIMEOUT_S
+        log = out / "logs" / "kinematics.log"
+        while not (log.exists() and "task hold" in log.read_text()):
+            assert proc.poll() is None, proc.communicate()[1][-3000:]
+            assert time.monotonic() < end, "the system did not start"
+            time.sleep(0.2)
+        time.sleep(1.0)
+        pids = json.loads((out / "processes.json").read_text())
+        os.kill(pids["kinematics"], signal.SIGKILL)
+        stdout, _ = proc.communicate(timeout=TIMEOUT_S)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 1
+    s = json.loads(stdout)
+    assert s["dead"] == "kinematics" and "kinematics died" in s["error"]
+    assert s["processes"]["kinematics"] == -signal.SIGKILL
+    assert all(code == 0 for name, code in s["processes"].items() if name != "kinematics")
+    modes = {c: v["mode"] for c, v in s["controllers"].items()}
+    assert modes == dict.fromkeys(("hand_a", "hand_b", "puma"), "SAFE_HOLD")
+    assert not any(_alive(pid) for pid in pids.values())
+    assert np.isfinite(s["recording"]["messages"])

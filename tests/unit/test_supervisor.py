@@ -1,0 +1,203 @@
+"""The supervisor boards' pure parts, called directly (no bus): numbers, not mocks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from handarm import config
+from handarm.kinematics import models
+from handarm.sim import runner
+from handarm.sim.scenarios import puma_finger_line
+from handarm.supervisor.force_acq import FAULT, ForceFilter, sensor_frames
+from handarm.supervisor.kinematics import Kinematics, decimation
+from handarm.supervisor.params import ForceAcqParams, ServoCommParams
+from handarm.supervisor.servo_comm import Assembly, SetpointGuard, Supervisor
+from handarm.supervisor.task import Task, TaskError, parse, to_toml
+
+HAND_ARM = models.get("hand-arm")
+LINE = Task(name="line", kind="line", model="puma-finger", behaviour="finger-first",
+            direction=(0.0, 1.0, 0.0), length_m=0.15, duration_s=5.0, hold_s=1.0)
+
+
+# ------------------------------------------------------------------------- kinematics board
+
+
+def test_kinematics_core_reproduces_the_simulation() -> None:
+    """Closed on an ideal manipulator (q_s integrates itself), the board's core is the
+    simulation of Figs. 11-13, step for step."""
+    cfg = config.Config()
+    sim = runner.run(puma_finger_line(cfg)[1])  # the modified (finger-first) scheme
+    core = Kinematics(cfg.solver, LINE)
+    core.seed(HAND_ARM.q0)
+    steps = len(sim.t)
+    errors, latch = np.zeros(steps), None
+    for k in range(steps):
+        r = core.step(np.zeros(3))
+        errors[k] = np.linalg.norm(r.x_d - r.diag.x)
+        if latch is None and r.diag.latched:
+            latch = core.task_t - cfg.solver.dt
+    sim_errors = np.linalg.norm(sim.x_d - sim.x, axis=1)
+    assert errors.max() == pytest.approx(sim_errors.max(), rel=1e-6)
+    assert latch == pytest.approx(float(sim.t[np.argmax(sim.flags["latched"])]), abs=1e-9)
+    assert np.abs(core.q[:9] - (sim.q[-1] + cfg.solver.dt * sim.qdot[-1])).max() < 1e-9
+    assert np.all(core.q[9:] == HAND_ARM.q0[9:])  # the joints outside the model are held
+
+
+def test_kinematics_seed_is_bumpless_and_task_starts_from_the_setpoint() -> None:
+    core = Kinematics(config.Config().solver, LINE)
+    held = HAND_ARM.q0 + 1e-3
+    core.seed(held)
+    r = core.step(np.zeros(3))
+    assert np.abs(r.q - held).max() < 2.0 * 1e-3 * 6.0  # one step at most qdot_max * T
+    assert r.x_d == pytest.approx(models.get("puma-finger").task(held[:9]), abs=1e-12)
+
+
+def test_behaviour_change_is_validated() -> None:
+    core = Kinematics(config.Config().solver, LINE)
+    core.set_behaviour("arm-only")
+    assert core.params.behaviour == "arm-only"
+    with pytest.raises(ValueError):
+        core.set_behaviour("sideways")
+
+
+def test_decimation() -> None:
+    assert decimation(1000.0, 1e-3) == 1
+    assert decimation(250.0, 1e-3) == 4
+    with pytest.raises(ValueError, match="must divide"):
+        decimation(300.0, 1e-3)
+
+
+def test_task_text_round_trip_and_errors() -> None:
+    assert parse(to_toml(LINE)) == LINE
+    for text, match in (("kind = 'spiral'", "kind"), ("lenght_m = 1.0", "unknown key"),
+                        ("kind = 'line'", "length_m > 0"), ("direction = [0, 'a', 0]", "list"),
+                        ("behaviour = 'sideways'", "behaviour"), ("= 3", "not TOML")):
+        with pytest.raises(TaskError, match=match):
+            parse(text)
+
+
+# ------------------------------------------------------------------------- servo_comm
+
+
+def _state(c: str, tick: int, mode: str = "RUNNING") -> dict:
+    n = {"puma": 6, "hand_a": 6, "hand_b": 3}[c]
+    return {"controller": c, "tick": tick, "mode": mode, "q": np.full(n, 0.1),
+            "qdot": np.zeros(n), "q_cmd": np.full(n, 0.2), "origin_ns": 1000 + tick}
+
+
+def test_assembly_publishes_a_tick_once_all_three_hold_it() -> None:
+    a = Assembly()
+    assert a.add(_state("puma", 5)) is None
+    assert a.add(_state("hand_a", 5)) is None
+    assert a.add(_state("hand_b", 5, "READY")) == 5
+    assert a.add(_state("hand_b", 5)) is None  # a duplicate is not published twice
+    assert a.origin_ns == 1005 and a.modes_text() == "RUNNING,RUNNING,RUNNING"
+    assert np.all(a.q == 0.1) and np.all(a.q_cmd == 0.2)
+
+
+def test_guard_refuses_limits_speed_and_jumps() -> None:
+    g = SetpointGuard(HAND_ARM.qlim, HAND_ARM.qdot_max, 1e-3, 1.05)
+    q, qd = HAND_ARM.q0.copy(), np.zeros(15)
+    assert g.check(10, q, qd) is None
+    step = HAND_ARM.qdot_max[0] * 1e-3
+    assert g.check(11, q + np.r_[step, np.zeros(14)], qd) is None
+    assert "jumps" in g.check(12, q + np.r_[3 * step, np.zeros(14)], qd)
+    assert g.check(14, q + np.r_[3 * step, np.zeros(14)], qd) is None  # 3 ticks later: fine
+    fast = qd.copy()
+    fast[2] = 2.0 * HAND_ARM.qdot_max[2]
+    assert "velocity" in g.check(15, q, fast)
+    out = q.copy()
+    out[7] = HAND_ARM.qlim[1, 7] + 1e-6
+    assert "outside" in g.check(15, out, qd)
+    assert "not after" in g.check(14, q, qd)
+
+
+def _live(s: Supervisor, now: float) -> None:
+    s.alive |= {"puma", "hand_a", "hand_b", "force_acq", "kinematics"}
+    s.seen |= s.alive
+    for c in ("puma", "hand_a", "hand_b"):
+        s.last_state_s[c] = now
+
+
+def test_supervisor_modes_fault_estop_and_reset() -> None:
+    s = Supervisor(ServoCommParams())
+    assert s.update(0.0) == [] and s.mode == "STARTING"
+    _live(s, 0.0)
+    s.controller_modes.update(puma="READY", hand_a="READY", hand_b="READY")
+    assert s.update(0.0) == [] and s.mode == "READY"
+    s.controller_modes.update(puma="RUNNING", hand_a="RUNNING", hand_b="RUNNING")
+    s.update(0.01)
+    assert s.mode == "RUNNING"
+    s.controller_modes["hand_b"], s.controller_faults["hand_b"] = "SAFE_HOLD", "watchdog"
+    commands = s.update(0.02)
+    assert s.mode == "SAFE_HOLD" and s.fault == "controller hand_b: watchdog"
+    assert sorted(commands) == [("hand_a", "estop", s.fault), ("puma", "estop", s.fault)]
+    assert s.update(0.03) == []  # estops repeat at most every 100 ms
+    s.controller_modes.update(puma="SAFE_HOLD", hand_a="SAFE_HOLD")
+    s.alive.discard("kinematics")
+    assert "board kinematics" in s.request_reset(0.04)  # the cause must be gone first
+    s.alive.add("kinematics")
+    _live(s, 0.05)
+    assert s.request_reset(0.05) is None
+    assert len(s.update(0.05)) == 3 and s.mode == "SAFE_HOLD"  # reset sent to all three
+    s.controller_modes.update(puma="READY", hand_a="READY", hand_b="READY")
+    s.update(0.06)
+    assert s.mode == "READY" and s.fault == ""
+
+
+def test_supervisor_trips_on_a_lost_board_and_a_silent_controller() -> None:
+    s = Supervisor(ServoCommParams(state_timeout_s=0.1))
+    _live(s, 0.0)
+    s.controller_modes.update(puma="RUNNING", hand_a="RUNNING", hand_b="RUNNING")
+    s.update(0.0)
+    s.alive.discard("force_acq")
+    s.update(0.01)
+    assert s.fault == "board force_acq lost"
+    s = Supervisor(ServoCommParams(state_timeout_s=0.1))
+    _live(s, 0.0)
+    s.controller_modes.update(puma="RUNNING", hand_a="RUNNING", hand_b="RUNNING")
+    s.update(0.0)
+    s.last_state_s["puma"] = 0.0
+    for c in ("hand_a", "hand_b"):
+        s.last_state_s[c] = 0.2
+    s.update(0.2)
+    assert s.mode == "SAFE_HOLD" and s.fault.startswith("controller puma silent for 200")
+
+
+# ------------------------------------------------------------------------- force_acq
+
+
+def test_force_filter_tares_filters_and_rotates_into_the_base_frame() -> None:
+    params = ForceAcqParams(cutoff_hz=30.0, tare_samples=10, frozen_samples=5)
+    f = ForceFilter(params, 1e-3)
+    data, R = HAND_ARM.make_data(), np.zeros((4, 3, 3))
+    sensor_frames(HAND_ARM, data, HAND_ARM.q0, R)
+    bias = np.array([[0.1, -0.2, 0.3]] * 4)
+    f.tare()
+    rng = np.random.default_rng(1)
+    for _ in range(10):
+        f.update(bias + rng.normal(0, 1e-3, (4, 3)), np.zeros(4), R)
+    assert np.abs(f.bias - bias).max() < 2e-3
+    F_base = np.array([0.0, 0.0, -2.0])  # pushing down on fingertip 1
+    raw = bias.copy()
+    raw[0] += R[0].T @ F_base  # what the sensor reads in its own frame
+    for _ in range(200):  # 200 ms >> the 5.3 ms time constant
+        forces, contact, faults = f.update(raw + rng.normal(0, 1e-4, (4, 3)), np.zeros(4), R)
+    assert np.abs(forces[0] - F_base).max() < 5e-3
+    assert contact.tolist() == [1, 0, 0, 0] and faults.tolist() == [0, 0, 0, 0]
+    for _ in range(5):  # bit-identical readings: frozen
+        _, _, faults = f.update(raw, np.array([0, 0, 1, 0]), R)
+    assert faults.tolist() == [FAULT["frozen"], FAULT["frozen"], FAULT["saturated"],
+                               FAULT["frozen"]]
+
+
+def test_force_filter_step_response_matches_the_cutoff() -> None:
+    f = ForceFilter(ForceAcqParams(cutoff_hz=30.0, frozen_samples=0), 1e-3)
+    R = np.tile(np.eye(3), (4, 1, 1))
+    f.update(np.zeros((4, 3)), np.zeros(4), R)
+    tau = 1.0 / (2 * np.pi * 30.0)
+    k = round(tau / 1e-3)
+    for _ in range(k):
+        forces, _, _ = f.update(np.ones((4, 3)), np.zeros(4), R)
+    assert forces[0, 0] == pytest.approx(1.0 - np.exp(-k * 1e-3 / tau), abs=1e-9)
