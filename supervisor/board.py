@@ -43,6 +43,11 @@ class Inputs:
         self._subs.append(sub)
         return sub
 
+    def subscribe(self, zs: zenoh.Session, deployment: str, rel: str) -> zenoh.Subscriber[Any]:
+        """A subscriber to every key of the table's stream `rel`, with its QoS channel."""
+        s = keys.stream(rel)
+        return self.add(session.declare_subscriber(zs, s, keys.wildcard(deployment, s)))
+
     def close(self) -> None:
         for sub in self._subs:
             with contextlib.suppress(RuntimeError, zenoh.ZError):

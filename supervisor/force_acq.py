@@ -52,7 +52,6 @@ class ForceFilter:
         self._same = np.zeros(4, dtype=np.int64)
         self._tare_sum = np.zeros((4, 3))
         self._tare_left = 0
-        self.tares = 0
 
     def tare(self) -> None:
         """Measure the bias over the next `tare_samples` readings (hold the hand still)."""
@@ -70,7 +69,6 @@ class ForceFilter:
             if self._tare_left == 0:
                 self.bias = self._tare_sum / p.tare_samples
                 self.filtered -= self.bias  # no step in the output when the bias lands
-                self.tares += 1
         same = np.all(raw == self._last_raw, axis=1)
         self._same = np.where(same, self._same + 1, 0)
         self._last_raw[:] = raw
@@ -114,16 +112,11 @@ class ForceAcqBoard:
         self.R = np.tile(np.eye(3), (4, 1, 1))
         self.raw = np.zeros((4, 3))
         self.stats = {name: DecodeStats() for name in ("sensors", "state", "ops")}
-        streams = {rel: keys.stream(rel) for rel in ("sensors/raw", "sys/state", "ops/command",
-                                                     "sys/forces")}
-        self.sub_raw = self.inputs.add(session.declare_subscriber(
-            zs, streams["sensors/raw"], keys.key(d, streams["sensors/raw"])))
-        self.sub_state = self.inputs.add(session.declare_subscriber(
-            zs, streams["sys/state"], keys.key(d, streams["sys/state"])))
-        self.sub_ops = self.inputs.add(session.declare_subscriber(
-            zs, streams["ops/command"], keys.key(d, streams["ops/command"])))
-        self.pub = session.declare_publisher(zs, streams["sys/forces"],
-                                             keys.key(d, streams["sys/forces"]))
+        forces = keys.stream("sys/forces")
+        self.sub_raw = self.inputs.subscribe(zs, d, "sensors/raw")
+        self.sub_state = self.inputs.subscribe(zs, d, "sys/state")
+        self.sub_ops = self.inputs.subscribe(zs, d, "ops/command")
+        self.pub = session.declare_publisher(zs, forces, keys.key(d, forces))
         self.enc = Encoder(msg.FILTERED_FORCES, ROLE)
         self.last_tick = 0
 

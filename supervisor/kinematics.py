@@ -74,9 +74,10 @@ class Kinematics:
         self.task: Task | None = None
         self.law: TaskLaw | None = None
         if task is not None:
-            self._set_task(task)
+            self.set_task(task)
 
-    def _set_task(self, task: Task) -> None:
+    def set_task(self, task: Task) -> None:
+        """Take a task (it starts from the current set-point at the next step)."""
         self.task = task
         self.model: Model = models.get(task.model)
         self.joints = MODEL_JOINTS[task.model]
@@ -87,10 +88,6 @@ class Kinematics:
         self.state = solver.initial_state(self.model)
         self.law: TaskLaw | None = None  # started at the next step, from the set-point
         self.task_t = 0.0
-
-    def new_task(self, task: Task) -> None:
-        """Take a task (it starts from the current set-point at the next step)."""
-        self._set_task(task)
 
     def set_behaviour(self, name: str) -> None:
         gains.policy(name)  # ValueError for an unknown one
@@ -184,18 +181,12 @@ class KinematicsBoard:
         self.last_tick = -1
         self.late = self.n_cycles = 0
         self.mode = "STARTING"
-        streams = {rel: keys.stream(rel) for rel in ("sys/state", "sys/forces", "ops/command",
-                                                     "sys/setpoint", "sys/diag")}
-        self.sub_state = self.inputs.add(session.declare_subscriber(
-            zs, streams["sys/state"], keys.key(d, streams["sys/state"])))
-        self.sub_forces = self.inputs.add(session.declare_subscriber(
-            zs, streams["sys/forces"], keys.key(d, streams["sys/forces"])))
-        self.sub_ops = self.inputs.add(session.declare_subscriber(
-            zs, streams["ops/command"], keys.key(d, streams["ops/command"])))
-        self.pub_setpoint = session.declare_publisher(zs, streams["sys/setpoint"],
-                                                      keys.key(d, streams["sys/setpoint"]))
-        self.pub_diag = session.declare_publisher(zs, streams["sys/diag"],
-                                                  keys.key(d, streams["sys/diag"]))
+        setpoint, diag = keys.stream("sys/setpoint"), keys.stream("sys/diag")
+        self.sub_state = self.inputs.subscribe(zs, d, "sys/state")
+        self.sub_forces = self.inputs.subscribe(zs, d, "sys/forces")
+        self.sub_ops = self.inputs.subscribe(zs, d, "ops/command")
+        self.pub_setpoint = session.declare_publisher(zs, setpoint, keys.key(d, setpoint))
+        self.pub_diag = session.declare_publisher(zs, diag, keys.key(d, diag))
         self.enc_setpoint = Encoder(msg.JOINT_SETPOINT, ROLE)
         self.enc_diag = Encoder(msg.SOLVER_DIAGNOSTICS, ROLE)
 
@@ -247,7 +238,7 @@ class KinematicsBoard:
             try:
                 if m["command"] == "task":
                     task = parse(m["argument"])
-                    self.core.new_task(task)
+                    self.core.set_task(task)
                     self.log.info("task %s (%s, %s)", task.name, task.kind, task.model)
                 elif m["command"] == "behaviour":
                     self.core.set_behaviour(m["argument"])

@@ -221,18 +221,12 @@ class Supervisor:
 # ------------------------------------------------------------------------------------ the board
 
 
-def _subscriber(zs: zenoh.Session, deployment: str, rel: str) -> zenoh.Subscriber[Any]:
-    s = keys.stream(rel)
-    return session.declare_subscriber(zs, s, keys.wildcard(deployment, s))
-
-
 class ServoComm:
     role = ROLE
 
     def __init__(self, cfg: Config, zs: zenoh.Session, log: logging.Logger) -> None:
         self.inputs = board.Inputs()
         d, self.log, self.params = cfg.bus.deployment, log, cfg.supervisor.servo_comm
-        self.session = zs
         model = models.get("hand-arm")
         self.guard = SetpointGuard(model.qlim, model.qdot_max, cfg.emulator.tick_s,
                                    self.params.jump_margin)
@@ -248,10 +242,10 @@ class ServoComm:
         self.forwarded = self.rejected = 0
         self._status_changed = True
         # inputs
-        self.sub_state = self.inputs.add(_subscriber(zs, d, "ctrl/{controller}/state"))
-        self.sub_status = self.inputs.add(_subscriber(zs, d, "ctrl/{controller}/status"))
-        self.sub_setpoint = self.inputs.add(_subscriber(zs, d, "sys/setpoint"))
-        self.sub_ops = self.inputs.add(_subscriber(zs, d, "ops/command"))
+        self.sub_state = self.inputs.subscribe(zs, d, "ctrl/{controller}/state")
+        self.sub_status = self.inputs.subscribe(zs, d, "ctrl/{controller}/status")
+        self.sub_setpoint = self.inputs.subscribe(zs, d, "sys/setpoint")
+        self.sub_ops = self.inputs.subscribe(zs, d, "ops/command")
         liveliness = zs.liveliness()
         self.sub_alive = [self.inputs.add(
             liveliness.declare_subscriber(keys.wildcard(d, keys.stream(rel)), history=True,
