@@ -20,9 +20,10 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -47,6 +48,8 @@ STOP_ORDER = ("kinematics", "force_acq", "servo_comm", "emulator", "recorder", "
 # no deadline) runs at the lowest priority; the real-time processes above normal where allowed.
 NICE = {"recorder": 5, "emulator": -10, "servo_comm": -10, "kinematics": -10,
         "force_acq": -10, "router": -10}
+# SIGTERM to SIGABRT: the recorder first writes what it still holds (a backlog on a busy machine)
+STOP_TIMEOUT_S = {"recorder": 60.0}
 START_TIMEOUT_S = 90.0  # imports and numba's cache: 2-5 s each, much more on a busy machine
 RUNNING_TIMEOUT_S = 30.0
 
@@ -121,11 +124,12 @@ class System:
                 f"{status['mode']} {status['fault']}".strip() if status else
                 "no status from servo_comm")) from None
 
-    def stop(self) -> dict[str, int]:
+    def stop(self, keep: Sequence[str] = ()) -> dict[str, int]:
+        """Stop every process (but those in `keep`) in STOP_ORDER; the exit codes so far."""
         for name in STOP_ORDER:
             p = self.processes.get(name)
-            if p is not None and name not in self.exit_codes:
-                self.exit_codes[name] = p.stop()
+            if p is not None and name not in self.exit_codes and name not in keep:
+                self.exit_codes[name] = p.stop(STOP_TIMEOUT_S.get(name, 5.0))
         return self.exit_codes
 
 
@@ -135,7 +139,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description=__doc__.split("\n\n")[0])
     p.add_argument("--scenario", default="puma-finger-line", choices=list(scenarios.SCENARIOS))
     p.add_argument("--duration", type=float, metavar="S",
-                   help="run the task this long (default: the scenario's own length)")
+                   help="run the task this long (default: the scenario's own length; hold: "
+                   "until Ctrl-C)")
     p.add_argument("--out", type=Path, metavar="DIR",
                    help="output directory (default: runs/launch-SCENARIO-TIME)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
@@ -157,16 +162,25 @@ def cmd_launch(args: argparse.Namespace) -> int:
     return 0 if summary["ok"] else 1
 
 
+Between = Callable[[System, config.Config], dict[str, Any]]
+
+
 def launch(scenario: str, config_path: Path | None, overrides: Sequence[str], out: Path,
-           duration: float | None = None, *, plots: bool = True, progress: bool = True
-           ) -> dict[str, Any]:
-    """Run one scenario on a launched system; the summary (report.summarise + processes)."""
+           duration: float | None = None, *, plots: bool = True, progress: bool = True,
+           between: Between | None = None) -> dict[str, Any]:
+    """Run one scenario on a launched system; the summary (report.summarise + processes).
+
+    `between(system, cfg)` runs once every process but the router has stopped (e.g. the
+    latency baseline, on the same router); its dict joins the summary."""
     base = config.load(config_path, overrides)
     sc = scenarios.build(scenario, base)
     all_overrides = [*sc.overrides, *overrides]  # the user's --set win over the scenario's
     cfg = config.load(config_path, all_overrides)
     config_args = ([] if config_path is None else ["--config", str(config_path)]) + [
         a for o in all_overrides for a in ("--set", o)]
+    if (out / "recording.mcap").exists():
+        raise ValueError(f"--out {out}: holds a run already (a recording is never "
+                         "overwritten): choose another directory")
     out.mkdir(parents=True, exist_ok=True)
     (out / "launch.json").write_text(json.dumps({
         "scenario": scenario, "config": None if config_path is None else str(config_path),
@@ -178,6 +192,10 @@ def launch(scenario: str, config_path: Path | None, overrides: Sequence[str], ou
     error: str | None = None
     try:
         system.start(cfg.bus.deployment)
+        info = {**json.loads((out / "launch.json").read_text(encoding="utf-8")),
+                "endpoint": system.endpoint, "deployment": cfg.bus.deployment,
+                "pid": os.getpid()}  # what `handarm ctl` needs
+        (out / "launch.json").write_text(json.dumps(info, indent=2) + "\n", encoding="utf-8")
         zconf = session.make_config("client", [system.endpoint])
         with session.open_session(zconf) as zs:
             op = Operator(zs, cfg.bus.deployment, sender="operator/launch")
@@ -185,6 +203,10 @@ def launch(scenario: str, config_path: Path | None, overrides: Sequence[str], ou
                 if line:
                     line.update("starting processes", 0.0)
                 system.wait_healthy(op)
+                if sc.interactive and duration is None:
+                    print(f"handarm launch: steer it with `handarm ctl --run {out} status` "
+                          "(estop, reset, task FILE, behaviour NAME); Ctrl-C ends it",
+                          file=sys.stderr, flush=True)
                 _run_task(system, op, sc, duration or sc.duration_s, stop, line)
             except (LaunchError, TimeoutError) as e:
                 error = str(e)
@@ -193,8 +215,15 @@ def launch(scenario: str, config_path: Path | None, overrides: Sequence[str], ou
     except LaunchError as e:
         error = str(e)
     finally:
-        codes = system.stop()
+        codes = system.stop(keep=("router",))
     summary: dict[str, Any] = {"scenario": scenario, "out": str(out)}
+    try:
+        if between is not None and error is None and system.endpoint:
+            summary.update(between(system, cfg))
+    except (RuntimeError, ValueError, TimeoutError) as e:
+        error = str(e)
+    finally:
+        codes = system.stop()
     if system.recording.exists():
         try:
             summary.update(report.summarise(system.recording, out if plots else None, cfg))
@@ -210,27 +239,40 @@ def launch(scenario: str, config_path: Path | None, overrides: Sequence[str], ou
     return summary
 
 
-def _run_task(system: System, op: Operator, sc: scenarios.BusScenario, duration: float,
-              stop: StopFlag, line: ProgressLine | None) -> None:
+def _run_task(system: System, op: Operator, sc: scenarios.BusScenario,
+              duration: float | None, stop: StopFlag, line: ProgressLine | None) -> None:
+    """Send the scenario's task and watch it for `duration` (task time; wall-clock time for
+    an interactive scenario, which a signal ends normally when `duration` is None)."""
     if sc.tare:
-        op.send("tare")
+        _request(op, "tare", "")
         time.sleep(0.25)  # 100 samples at 1 kHz, and a margin
-    op.send("task", to_toml(sc.task))
+    _request(op, "task", to_toml(sc.task))
     op.wait(lambda o: o.diag is not None and o.diag["task"] == sc.task.name
-            and o.mode() == "RUNNING", 10.0,
-            f"task {sc.task.name} taken by the kinematics board, system RUNNING", system.check)
+            and o.mode() == "RUNNING", 10.0, f"task {sc.task.name} running", system.check)
     start = time.monotonic()
     while not stop.wait(0.05):
         system.check()
-        if op.mode() == "SAFE_HOLD":
+        if sc.interactive:
+            t = time.monotonic() - start
+        elif op.mode() == "SAFE_HOLD":
             raise LaunchError(f"the system went to safe hold: {op.status['fault']}")
-        diag = op.diag or {}
-        t = float(diag.get("task_t", 0.0))
+        else:
+            assert duration is not None, "only an interactive scenario runs without an end"
+            t = float((op.diag or {}).get("task_t", 0.0))
+            if time.monotonic() - start > duration + 30.0:
+                raise LaunchError(f"the task's clock stalled at {t:.2f} s of {duration:.2f} "
+                                  f"s (system {op.mode() or 'silent'})")
+        if duration is None:
+            continue
         if line:
             line.update(sc.name, min(t / duration, 1.0))
         if t >= duration:
             return
-        if time.monotonic() - start > duration + 30.0:
-            raise LaunchError(f"the task's clock stalled at {t:.2f} s of {duration:.2f} s "
-                              f"(system {op.mode() or 'silent'})")
-    raise LaunchError(f"interrupted (signal {stop.signal})")
+    if not (sc.interactive and duration is None):
+        raise LaunchError(f"interrupted (signal {stop.signal})")
+
+
+def _request(op: Operator, command: str, argument: str) -> None:
+    reply = op.request(command, argument, 10.0)
+    if not reply["accepted"]:
+        raise LaunchError(f"{command} refused: {reply['detail']}")

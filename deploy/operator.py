@@ -19,6 +19,8 @@ from handarm.protocol import messages as msg
 from handarm.protocol.codec import DecodeStats, Encoder
 
 Message = dict[str, Any]
+HANDLER = {"reset": "servo_comm", "estop": "servo_comm", "task": "kinematics",
+           "behaviour": "kinematics", "tare": "force_acq"}  # who answers each command
 
 
 class Operator:
@@ -31,7 +33,10 @@ class Operator:
         self.alive: set[str] = set()  # roles holding proc/<role>/alive
         self.stats = DecodeStats()
         d = deployment
+        self.replies: dict[int, Message] = {}  # the boards' answers to our commands, by seq
+        self.sender = sender
         st = {rel: keys.stream(rel) for rel in ("sys/status", "sys/diag", "ops/command",
+                                                  "ops/reply/{role}",
                                                   "ctrl/{controller}/status",
                                                   "proc/{role}/alive")}
         self._subs = [
@@ -41,6 +46,7 @@ class Operator:
                                   self._keep("diag", msg.SOLVER_DIAGNOSTICS)),
             zs.declare_subscriber(keys.wildcard(d, st["ctrl/{controller}/status"]),
                                   self._on_controller),
+            zs.declare_subscriber(keys.wildcard(d, st["ops/reply/{role}"]), self._on_reply),
             zs.liveliness().declare_subscriber(keys.wildcard(d, st["proc/{role}/alive"]),
                                                self._on_alive, history=True),
         ]
@@ -64,6 +70,12 @@ class Operator:
             with self.lock:
                 self.controllers[c] = m
 
+    def _on_reply(self, sample: zenoh.Sample) -> None:
+        m = self.stats.decode(msg.OPERATOR_REPLY, sample.payload.to_bytes())
+        if m is not None and m["to"] == self.sender:
+            with self.lock:
+                self.replies[m["command_seq"]] = m
+
     def _on_alive(self, sample: zenoh.Sample) -> None:
         role = str(sample.key_expr).split("/")[-2]
         with self.lock:
@@ -72,8 +84,19 @@ class Operator:
             else:
                 self.alive.discard(role)
 
-    def send(self, command: str, argument: str = "") -> None:
+    def send(self, command: str, argument: str = "") -> int:
+        """Publish one command; its seq (the boards' replies carry it)."""
         self._pub.put(self._enc.encode({"command": command, "argument": argument}))
+        return self._enc.seq
+
+    def request(self, command: str, argument: str = "", timeout: float = 5.0) -> Message:
+        """Send a command and wait for the answer of the board that handles it
+        (messages.OPERATOR_REPLY); TimeoutError if none comes."""
+        seq = self.send(command, argument)
+        board = HANDLER[command]
+        self.wait(lambda o: seq in o.replies, timeout, f"{board}'s answer to {command}")
+        with self.lock:
+            return self.replies.pop(seq)
 
     def wait(self, predicate: Callable[[Operator], bool], timeout: float, what: str,
              check: Callable[[], None] | None = None) -> None:

@@ -2,11 +2,13 @@
 
 `Process.stop` asks politely (SIGTERM), then makes the process dump its Python stacks into its
 log (SIGABRT: the children run with -X faulthandler) and finally kills it, so that nothing is
-ever left running and a hung process leaves evidence.
+ever left running and a hung process leaves evidence. A child also gets SIGTERM when its
+parent dies (`_die_with_parent`).
 """
 
 from __future__ import annotations
 
+import ctypes
 import os
 import signal
 import subprocess
@@ -17,6 +19,16 @@ from pathlib import Path
 # -X faulthandler: a process that ignores SIGTERM gets SIGABRT, which dumps every thread's
 # Python stack into its log before it is killed (see Process.stop)
 HANDARM = [sys.executable, "-X", "faulthandler", "-m", "handarm.cli"]
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+_PRCTL = getattr(ctypes.CDLL(None), "prctl", None) if sys.platform == "linux" else None
+
+
+def _die_with_parent() -> None:
+    """In the child before exec: SIGTERM when the parent dies, even by SIGKILL (Linux), so that
+    a launch killed outright never leaves its processes running. Loaded before the fork: the
+    child only makes the system call."""
+    if _PRCTL is not None:
+        _PRCTL(PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
 class Process:
@@ -30,7 +42,8 @@ class Process:
         self._log = open(log_path, "wb")  # noqa: SIM115 - closed in stop()
         try:
             self.proc = subprocess.Popen([*HANDARM, *self.args], stdin=subprocess.DEVNULL,
-                                         stdout=self._log, stderr=subprocess.STDOUT)
+                                         stdout=self._log, stderr=subprocess.STDOUT,
+                                         preexec_fn=_die_with_parent)
         except BaseException:
             self._log.close()
             raise

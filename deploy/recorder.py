@@ -2,15 +2,17 @@
 
 Reception is a zenoh callback that only queues (key, payload bytes, wall-clock ns): zenoh's
 threads never wait for the writing (only for the GIL, which the writing holds in 5 ms slices).
-The main loop drains the queue: it finds the key's row of the key table, unpacks the msgpack
-map and writes its compact JSON on the key's channel (message encoding json, schema encoding
-jsonschema: Foxglove does not decode msgpack), with log and publish time = receive time and
-sequence = the header's seq (modulo 2^32: MCAP's field is 32 bits). It records what was on
-the wire: a map the codec refuses is written and counted `invalid`; a payload that is not a
-msgpack map is counted `undecodable` and not written. Per channel and per sender it counts
-sequence gaps, stale/duplicate and new-epoch messages (`codec.SeqTracker`). On every exit
-path it drains what is queued, writes the counts (metadata record `recording.METADATA` and the
-sidecar FILE.mcap.json), finishes the file (summary and indexes) and closes the session.
+The main loop drains the queue: it finds the key's row of the key table, decodes the message
+with the codec and writes its compact JSON on the key's channel (orjson: a tenth of the json
+module's cost on these float arrays; a 1 kHz system sends 12,000 messages/s; message encoding
+json, schema encoding jsonschema: Foxglove does not decode msgpack), with log and publish time
+= receive time and sequence = the header's seq (modulo 2^32: MCAP's field is 32 bits). It
+records what was on the wire: a map the codec refuses is written and counted `invalid`; a
+payload that is not a msgpack map is counted `undecodable` and not written. Per channel and per
+sender it counts sequence gaps, stale/duplicate and new-epoch messages (`codec.SeqTracker`). On
+every exit path it drains what is queued, writes the counts (metadata record
+`recording.METADATA` and the sidecar FILE.mcap.json), finishes the file (summary and indexes)
+and closes the session.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from pathlib import Path
 from typing import IO, Any
 
 import msgpack
+import orjson
 import zenoh
 from mcap.writer import CompressionType, Writer
 
@@ -162,26 +165,29 @@ class Recorder:
         if ch is None:
             ch = self._channels[key] = self._channel(key)
         try:
-            obj = msgpack.unpackb(payload, raw=False, strict_map_key=False)
-        except Exception:  # any malformed input: truncated, extra data, bad utf-8, ...
-            obj = None
-        if type(obj) is not dict:
-            ch.undecodable += 1
-            return
-        ch.decoded.decode(ch.schema, payload, ch.joints)  # counts `invalid`; writes anyway
+            obj = codec.decode(ch.schema, payload, ch.joints)
+        except codec.ProtocolError as error:  # written anyway, as the wire carried it
+            try:
+                obj = msgpack.unpackb(payload, raw=False, strict_map_key=False)
+            except Exception:  # any malformed input: truncated, extra data, bad utf-8, ...
+                obj = None
+            if type(obj) is not dict:
+                ch.undecodable += 1
+                return
+            ch.decoded.record(error)  # `invalid`
+            data = _json(_jsonable(obj)).encode()
+        else:  # valid (finite numbers, known fields): the fast path
+            ch.decoded.accepted += 1
+            data = orjson.dumps(obj, option=orjson.OPT_SERIALIZE_NUMPY)
         sender, epoch, seq = obj.get("sender"), obj.get("epoch"), obj.get("seq")
         if type(sender) is str and type(epoch) is int and type(seq) is int:
             self._track(ch, obj, sender)
         else:
             seq = 0
-        try:
-            data = _json(obj)
-        except (TypeError, ValueError):  # NaN/Inf, bytes, ext types: the codec refused it
-            data = _json(_jsonable(obj))
         if not ch.channel_id:
             self._register(key, ch)
         ch.messages += 1
-        self.writer.add_message(ch.channel_id, t_ns, data.encode(), t_ns, seq & _U32)
+        self.writer.add_message(ch.channel_id, t_ns, data, t_ns, seq & _U32)
 
     @staticmethod
     def _track(ch: _Channel, m: dict[str, Any], sender: str) -> None:
@@ -263,6 +269,8 @@ def run(deployment: str, zconfig: zenoh.Config, out: Path, stop: StopFlag,
             try:
                 for sub in subs:
                     sub.undeclare()
+                if rec.queue:
+                    logger.info("writing the %d messages still queued", len(rec.queue))
                 rec.drain_all()
             finally:
                 stats = _close(rec, writer, out)

@@ -9,7 +9,8 @@ controllers' counters and the recorder's own counts.
 The servo-lag bound beside the measured error: a joint servo with velocity feed-forward
 tracks a set-point that moves at qdot with a lag of about tau = T_sp + L + b/K_p (the
 set-point period, the end-to-end latency, the viscous friction's steady-state error of the
-PD law), so the fingertip trails x_d by at most |xdot_d|max * tau + the algorithm's own error.
+PD law), and keeps a static error inside its Coulomb dead band T_c/K_p; so the fingertip
+trails x_d by at most |xdot_d|max * tau + |J| T_c/K_p + the algorithm's own error.
 """
 
 from __future__ import annotations
@@ -102,15 +103,23 @@ def _runlog(rows: list[dict[str, Any]], setpoints: dict[int, dict[str, Any]],
 
 
 def lag_bound(log: RunLog, latency_s: float, cfg: config.Config) -> float:
-    """|xdot_d|max * (T_sp + L + max b/K_p over the model's joints) + the algorithm's error."""
+    """|xdot_d|max * (T_sp + L + max b/K_p over the model's joints) + the algorithm's error
+    + the Coulomb dead band: a PD servo's static error sticks while |K_p e| < T_c, up to
+    T_c / K_p per joint (19-21 mrad on the Puma's joint 1: ~14 mm at the fingertip), mapped
+    through |J| at the worst posture of the run."""
     p = plant.hand_arm_params()
-    joints = MODEL_JOINTS[log.spec.model.name]
+    model = log.spec.model
+    joints = MODEL_JOINTS[model.name]
     tau = cfg.emulator.setpoint_period_s + latency_s + float(
         np.max(p.viscous[joints] / p.kp[joints]))
-    rows = list(log.spec.model.layout.position)
+    rows = list(model.layout.position)
     speed = np.linalg.norm(np.diff(log.x_d[:, rows], axis=0), axis=1) / log.spec.params.dt
     algorithm = np.linalg.norm(log.x_d[:, rows] - log.x[:, rows], axis=1)
-    return float(speed.max(initial=0.0) * tau + algorithm.max(initial=0.0))
+    band = np.maximum(p.coulomb_pos[joints], -p.coulomb_neg[joints]) / p.kp[joints]
+    data = model.make_data()
+    dead = max((float(np.linalg.norm(np.abs(model.kinematics(q, data)[1][rows]) @ band))
+                for q in log.q[::max(1, len(log.q) // 50)]), default=0.0)
+    return float(speed.max(initial=0.0) * tau + algorithm.max(initial=0.0) + dead)
 
 
 def summarise(path: Path, plots_dir: Path | None = None,
@@ -132,8 +141,10 @@ def summarise(path: Path, plots_dir: Path | None = None,
                       "stale": stats["totals"]["stale"]},
         "latency_us": lat["end_to_end"], "latency_hops_us": lat["hops"],
         "controllers": {c: {"mode": s["mode"], "fault": s["fault"],
-                            "applied": s["applied"], "missed_periods": s["missed_periods"],
-                            "overruns": s["overruns"]}
+                            "applied": s["applied"], "rejected": sum(s[k] for k in (
+                                "rejected_stale", "rejected_invalid", "rejected_limits",
+                                "rejected_mode")),
+                            "missed_periods": s["missed_periods"], "overruns": s["overruns"]}
                         for c, s in sorted(data["status"].items())},
         "overruns": max((s["overruns"] for s in data["status"].values()), default=0),
     }
@@ -141,8 +152,8 @@ def summarise(path: Path, plots_dir: Path | None = None,
         span_s = (diag[-1]["t_ns"] - diag[0]["t_ns"]) * 1e-9
         cycles = diag[-1]["cycles"] - diag[0]["cycles"]
         out["loop_rate_hz"] = cycles / span_s if span_s > 0 else 0.0
-        out["late_cycles"] = diag[-1]["late"]
-        out["late_fraction"] = diag[-1]["late"] / max(diag[-1]["cycles"], 1)
+        out["late_cycles"] = diag[-1]["late"] - diag[0]["late"]  # while a task ran
+        out["late_fraction"] = out["late_cycles"] / max(cycles, 1)
     if not data["tasks"]:
         return out
     text = data["tasks"][-1]

@@ -4,7 +4,8 @@
   along a straight line, finger first; the held object is left out (finger 1 moves freely).
 - `puma-finger-force` (Figs. 9-10's experiment on the Puma + finger): a surface is placed
   `gap_m` in front of the fingertip (+x) and the fingertip pushes on it with `force_N`.
-- `hold`: hold the start posture (a soak, or a system to steer with `handarm ctl`).
+- `hold`: hold the start posture until Ctrl-C (or `--duration` s), a system to steer with
+  `handarm ctl`: a safe hold does not end it (`handarm ctl reset` does).
 """
 
 from __future__ import annotations
@@ -23,8 +24,9 @@ class BusScenario:
     figure: str
     overrides: tuple[str, ...]  # --set options every process gets
     task: Task
-    duration_s: float  # how long the launch runs the task (the time law's length or more)
+    duration_s: float | None  # how long the launch runs the task (None: until a signal)
     tare: bool = False  # tare the force sensors before the task
+    interactive: bool = False  # steered with `handarm ctl`: a safe hold does not end the run
 
 
 def _line(cfg: config.Config) -> BusScenario:
@@ -51,7 +53,8 @@ def _force(cfg: config.Config) -> BusScenario:
 
 
 def _hold(cfg: config.Config) -> BusScenario:
-    return BusScenario("hold", "-", (), Task(name="hold", behaviour=cfg.solver.behaviour), 5.0)
+    return BusScenario("hold", "-", (), Task(name="hold", behaviour=cfg.solver.behaviour),
+                       None, interactive=True)
 
 
 SCENARIOS: dict[str, Callable[[config.Config], BusScenario]] = {

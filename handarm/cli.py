@@ -1,7 +1,10 @@
-"""The `handarm` command. Each package adds its subcommands through its own `cli.register`.
+"""The `handarm` command. Each package adds its subcommands through its own `register`.
 
-Adding a command: write `<package>/cli.py` with `register(subparsers)` (and, for a benchmark,
-`register_bench(bench_subparsers)`), then list the module in COMMAND_MODULES.
+Adding a command: write `register(subparsers)` in its module (for a benchmark,
+`register_bench(bench_subparsers)`) and list it in COMMANDS (BENCHES) with a one-line help.
+Only the module of the command being run is imported: `handarm ctl status` starts in a third
+of the time it took when every command's module (numba, matplotlib, ...) was imported, and
+a process started beside a running control loop costs it less.
 """
 
 from __future__ import annotations
@@ -9,38 +12,63 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+from collections.abc import Sequence
 
-from handarm.config import ConfigError
-from handarm.protocol.session import SessionError
+# command -> (module, one-line help for `handarm --help`)
+COMMANDS = {
+    "demo": ("handarm.deploy.demo", "the main job: every simulation, then the whole system "
+             "on the bus"),
+    "sim": ("handarm.sim.cli", "one of the report's simulations, in process"),
+    "launch": ("handarm.deploy.launch", "the whole system as processes, through one scenario"),
+    "ctl": ("handarm.deploy.ctl", "steer a running system: status, estop, reset, task, "
+            "behaviour, tare"),
+    "report": ("handarm.deploy.report", "a launched run's summary and plots, from its "
+               "recording"),
+    "emulator": ("handarm.servo_emulator.cli", "the emulated hardware: 3 controllers, "
+                 "sensors, the world"),
+    "board": ("handarm.supervisor.cli", "one supervisor board: servo_comm, force_acq, "
+              "kinematics"),
+    "router": ("handarm.deploy.router", "a Zenoh router for the processes to meet at"),
+    "record": ("handarm.deploy.recorder", "every message of a deployment into an MCAP file"),
+    "relay": ("handarm.deploy.baseline", "a pure relay of the latency baseline"),
+}
+BENCHES = {
+    "solver": ("handarm.sim.bench", "one full solver step, per model"),
+    "emulator": ("handarm.servo_emulator.bench", "the emulated hardware in real time"),
+    "latency": ("handarm.deploy.bench", "the control loop's latency against a pure relay"),
+}
 
-COMMAND_MODULES = ("handarm.sim.cli", "handarm.sim.bench", "handarm.servo_emulator.cli",
-                   "handarm.servo_emulator.bench",
-                   "handarm.supervisor.cli", "handarm.deploy.router", "handarm.deploy.recorder",
-                   "handarm.deploy.launch", "handarm.deploy.report")
 
-
-def parser() -> argparse.ArgumentParser:
+def parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
+    """The parser for `argv`: the full one of the command it names, a stub for the others."""
     root = argparse.ArgumentParser(
         prog="handarm",
         description="The MIT AI Lab hand-arm report (Puma 560 + Salisbury hand) as software.")
     sub = root.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    wanted = argv[0] if argv else None
+    for name, (module, text) in COMMANDS.items():
+        if name == wanted:
+            importlib.import_module(module).register(sub)
+        else:
+            sub.add_parser(name, help=text)
     bench = sub.add_parser("bench", help="benchmarks (timings are measured, never asserted)")
     bench_sub = bench.add_subparsers(dest="bench", required=True, metavar="BENCH")
-    for name in COMMAND_MODULES:
-        module = importlib.import_module(name)
-        if hasattr(module, "register"):
-            module.register(sub)
-        if hasattr(module, "register_bench"):
-            module.register_bench(bench_sub)
+    wanted_bench = argv[1] if wanted == "bench" and len(argv) > 1 else None
+    for name, (module, text) in BENCHES.items():
+        if name == wanted_bench:
+            importlib.import_module(module).register_bench(bench_sub)
+        else:
+            bench_sub.add_parser(name, help=text)
     return root
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
+    args = parser(argv).parse_args(argv)
     try:
         return int(args.func(args))
-    except (ConfigError, SessionError, ValueError, KeyError, FileNotFoundError,
-            RuntimeError) as exc:
+    except (ValueError, KeyError, FileNotFoundError, RuntimeError) as exc:
+        # ConfigError, TaskError (ValueError), SessionError (RuntimeError) included
         message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
         print(f"handarm: error: {message}", file=sys.stderr)
         return 2

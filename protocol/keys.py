@@ -38,7 +38,8 @@ BULK = QoS("DATA_LOW", "DROP", False, "fifo", 256)
 class Stream:
     key: str  # below handarm/<deployment>/
     schema: Schema | None  # None: a liveliness token
-    publisher: str
+    # one role; "*": every process on its own {role} key; a tuple: each of these on its own
+    publisher: str | tuple[str, ...]
     subscribers: tuple[str, ...]
     rate: str
     qos: QoS
@@ -47,6 +48,14 @@ class Stream:
     @property
     def per_controller(self) -> bool:
         return "{controller}" in self.key
+
+    @property
+    def publisher_text(self) -> str:
+        if self.publisher == "*":
+            return "every process (role = its own)"
+        if isinstance(self.publisher, tuple):
+            return f"each of {', '.join(self.publisher)} (role = its own)"
+        return self.publisher
 
 
 HW_READERS = ("servo_comm", "recorder")
@@ -88,6 +97,9 @@ STREAMS: tuple[Stream, ...] = (
     Stream("ops/command", msg.OPERATOR_COMMAND, "operator", ("servo_comm", "kinematics",
                                                             "force_acq", "recorder"),
            "on event", CONTROL, "operator commands"),
+    Stream("ops/reply/{role}", msg.OPERATOR_REPLY, ("servo_comm", "force_acq", "kinematics"),
+           ("operator", "recorder", "monitor"),
+           "on event", CONTROL, "each board's answer to an operator command it handles"),
     Stream("proc/{role}/alive", None, "*", ("monitor", "servo_comm"), "token", CONTROL,
            "liveliness token of every process"),
 )
@@ -137,8 +149,8 @@ def publications(deployment: str, role: str) -> tuple[str, ...]:
     for s in STREAMS:
         if s.publisher == role:
             out.append(wildcard(deployment, s))
-        elif s.publisher == "*":  # each process publishes its own token only
-            out.append(key(deployment, s, role=role))
+        elif s.publisher == "*" or (isinstance(s.publisher, tuple) and role in s.publisher):
+            out.append(key(deployment, s, role=role))  # its own key only
     return tuple(out)
 
 

@@ -187,6 +187,14 @@ OPERATOR_COMMAND = Schema("OperatorCommand", 1, "`handarm ctl` commands.", (
     Field("argument", "str", doc="task text (TOML) or behaviour name", max_len=8192),
 ), max_bytes=16384)
 
+OPERATOR_REPLY = Schema("OperatorReply", 1, "A board's answer to one OperatorCommand.", (
+    Field("to", "str", doc="the command's sender", max_len=64),
+    Field("command_seq", "int", doc="the command's seq", lo=0, hi=2**63 - 1),
+    Field("command", "str", choices=OPERATOR_COMMANDS),
+    Field("accepted", "bool"),
+    Field("detail", "str", doc="what was done, or why it was refused", max_len=200),
+))
+
 ALL = (CONTROLLER_STATE, SETPOINT, CONTROLLER_STATUS, CONTROLLER_COMMAND, SENSOR_SAMPLE, TRUTH,
        TICK, SYSTEM_STATE, FILTERED_FORCES, JOINT_SETPOINT, SOLVER_DIAGNOSTICS, SYSTEM_STATUS,
-       OPERATOR_COMMAND)
+       OPERATOR_COMMAND, OPERATOR_REPLY)

@@ -39,6 +39,13 @@ class Schema:
     fields: tuple[Field, ...]
     max_bytes: int = 4096  # a payload larger than this is refused before unpacking
 
+    def __post_init__(self) -> None:
+        names = [f.name for f in self.all_fields]
+        twice = sorted({n for n in names if names.count(n) > 1})
+        if twice:
+            raise ValueError(f"schema {self.name}: field(s) {', '.join(twice)} declared twice "
+                             "(the header's fields are every message's)")
+
     @property
     def all_fields(self) -> tuple[Field, ...]:
         return HEADER + self.fields

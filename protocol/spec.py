@@ -394,9 +394,8 @@ def _streams() -> list[str]:
            "|---|---|---|---|---|---|"]
     for s in keys.STREAMS:
         schema = s.schema.name if s.schema else "liveliness token"
-        pub = "every process" if s.publisher == "*" else s.publisher
         out.append("| " + " | ".join(_cell(c) for c in (
-            f"`{s.key}`", schema, pub, ", ".join(s.subscribers), s.rate,
+            f"`{s.key}`", schema, s.publisher_text, ", ".join(s.subscribers), s.rate,
             names.get(s.qos, "?"))) + " |")
     out += ["", "### QoS classes", "",
             "| class | priority | congestion control | express | subscribers receive |",
@@ -411,8 +410,7 @@ def _streams() -> list[str]:
         out.append(f"{s.doc[0].upper()}{s.doc[1:]}.")
         out.append("")
         out.append("- keys: " + ", ".join(f"`{k}`" for k in _concrete_keys(s)))
-        pub = "every process (role = its own)" if s.publisher == "*" else s.publisher
-        out.append(f"- publisher: {pub}; subscribers: {', '.join(s.subscribers)}")
+        out.append(f"- publisher: {s.publisher_text}; subscribers: {', '.join(s.subscribers)}")
         out.append(f"- rate: {s.rate}")
         if s.schema is None:
             out.append("- liveliness token: `session.liveliness().declare_token(key)`; "

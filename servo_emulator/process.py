@@ -1,7 +1,8 @@
 """The emulator process: the hardware on the bus (read -> update -> write, once per tick).
 
 read:   drain commands and set-points (untrusted bytes: decoded and validated, rejects
-        counted), and in lockstep wait for the clock's tick;
+        counted; in real time a thread takes each set-point as it arrives, stamps it and
+        queues it for the next tick), and in lockstep wait for the clock's tick;
 update: `Hardware.tick` (controllers, PD laws, plant, world, sensors);
 write:  each controller's state (every tick), status (10 Hz and on change), the sensor sample
         (at the sensor rate), the ground truth (every tick).
@@ -14,9 +15,12 @@ exactly to the tick number each clock/tick message gives.
 
 from __future__ import annotations
 
+import collections
+import contextlib
 import dataclasses
 import gc
 import logging
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -28,6 +32,7 @@ from handarm.protocol import keys, session
 from handarm.protocol import messages as msg
 from handarm.protocol.codec import DecodeStats, Encoder
 from handarm.signals import StopFlag
+from handarm.ticker import run_ticks
 
 from .hardware import JOINTS, Hardware, TickResult
 
@@ -40,7 +45,7 @@ class _Bus:
 
     state: dict[str, zenoh.Publisher] = field(default_factory=dict)
     status: dict[str, zenoh.Publisher] = field(default_factory=dict)
-    setpoint: dict[str, Any] = field(default_factory=dict)
+    setpoint: Any = None  # ctrl/*/setpoint: one subscriber for the three controllers
     command: dict[str, Any] = field(default_factory=dict)
     tokens: list[Any] = field(default_factory=list)
     enc_state: dict[str, Encoder] = field(default_factory=dict)
@@ -57,8 +62,13 @@ class Emulator:
                  log: logging.Logger) -> None:
         self.cfg, self.session, self.lockstep, self.log = cfg, zsession, lockstep, log
         self.hw = Hardware(cfg.emulator, cfg.world.plane)
+        # per controller: commands (the tick's thread), set-points (the receiving thread)
         self.stats = {name: DecodeStats() for name in JOINTS}
+        self.setpoint_stats = {name: DecodeStats() for name in JOINTS}
         self.overruns = 0
+        # (controller, decoded set-point or None if refused, rx ns), oldest first
+        self.inbox: collections.deque[tuple[str, dict[str, Any] | None, int]] = \
+            collections.deque()
         self.status_every = max(1, round(1.0 / (cfg.emulator.status_hz * cfg.emulator.tick_s)))
         self.bus = self._declare()
 
@@ -80,9 +90,6 @@ class Emulator:
                                          keys.key(d, st["ctrl/{controller}/state"], c))
             b.status[c] = self._publisher(st["ctrl/{controller}/status"],
                                           keys.key(d, st["ctrl/{controller}/status"], c))
-            b.setpoint[c] = session.declare_subscriber(
-                s, st["ctrl/{controller}/setpoint"],
-                keys.key(d, st["ctrl/{controller}/setpoint"], c))
             b.command[c] = session.declare_subscriber(
                 s, st["ctrl/{controller}/command"],
                 keys.key(d, st["ctrl/{controller}/command"], c))
@@ -90,6 +97,8 @@ class Emulator:
             b.enc_status[c] = Encoder(msg.CONTROLLER_STATUS, f"{SENDER}/{c}", joints=n)
             b.tokens.append(session.declare_token(
                 s, keys.key(d, st["ctrl/{controller}/alive"], c)))
+        b.setpoint = session.declare_subscriber(s, st["ctrl/{controller}/setpoint"],
+                                                keys.wildcard(d, st["ctrl/{controller}/setpoint"]))
         sensors, truth = keys.stream("sensors/raw"), keys.stream("truth")
         b.sensors = self._publisher(sensors, keys.key(d, sensors))
         b.truth = self._publisher(truth, keys.key(d, truth))
@@ -106,8 +115,7 @@ class Emulator:
 
     def _read(self) -> None:
         for c in msg.CONTROLLERS:
-            stats, n, counters = self.stats[c], msg.CONTROLLER_JOINTS[c], \
-                self.hw.controllers[c].counters
+            stats = self.stats[c]
             while (sample := self.bus.command[c].try_recv()) is not None:
                 m = stats.decode(msg.CONTROLLER_COMMAND, sample.payload.to_bytes())
                 if m is None or m["controller"] != c:
@@ -115,14 +123,40 @@ class Emulator:
                 accepted = self.hw.command(c, m["command"])
                 self.log.info("%s: command %s (%s) %s", c, m["command"], m["reason"],
                               "accepted" if accepted else "refused")
-            while (sample := self.bus.setpoint[c].try_recv()) is not None:
-                rx = time.monotonic_ns()
-                m = stats.decode(msg.SETPOINT, sample.payload.to_bytes(), joints=n)
-                if m is None or m["controller"] != c:
-                    counters.received += 1
-                    counters.rejected_invalid += 1
-                    continue
+        if self.lockstep:  # in the order they came, before the tick that followed them
+            while (sample := self.bus.setpoint.try_recv()) is not None:
+                self._take_setpoint(sample)
+        inbox = self.inbox
+        while inbox:
+            c, m, rx = inbox.popleft()
+            if m is None:
+                counters = self.hw.controllers[c].counters
+                counters.received += 1
+                counters.rejected_invalid += 1
+            else:
                 self.hw.setpoint(c, m, rx)
+
+    def _take_setpoint(self, sample: zenoh.Sample) -> None:
+        """Decode one set-point as it arrives; it is applied at the next tick (`_read`).
+        rx = when it was received and validated: the end of the loop's latency."""
+        c = str(sample.key_expr).split("/")[-2]
+        if c not in JOINTS:
+            return
+        m = self.setpoint_stats[c].decode(msg.SETPOINT, sample.payload.to_bytes(),
+                                 joints=msg.CONTROLLER_JOINTS[c])
+        if m is not None and m["controller"] != c:
+            m = None
+        self.inbox.append((c, m, time.monotonic_ns()))
+
+    def _receive_setpoints(self, stop: StopFlag) -> None:
+        """Real time: a thread blocked in recv, so that a set-point is taken when it arrives,
+        not at the next tick (closing the session wakes it)."""
+        try:
+            while not stop.is_set():
+                self._take_setpoint(self.bus.setpoint.recv())
+        except zenoh.ZError:
+            if not stop.is_set():
+                raise
 
     # ---------------------------------------------------------------- write
 
@@ -175,17 +209,21 @@ class Emulator:
             self._run_realtime(stop)
 
     def _run_realtime(self, stop: StopFlag) -> None:
-        period = round(self.cfg.emulator.tick_s * 1e9)
-        deadline = time.monotonic_ns()
-        while not stop.is_set():
-            self.step()
-            deadline += period
-            now = time.monotonic_ns()
-            if now - deadline > period:
-                self.overruns += 1
-                deadline = now
-            elif deadline > now:
-                time.sleep((deadline - now) * 1e-9)
+        def overrun() -> None:  # counted live: every ControllerStatus reports it
+            self.overruns += 1
+
+        receiver = threading.Thread(target=self._receive_setpoints, args=(stop,),
+                                    name="emulator-setpoints", daemon=True)
+        receiver.start()
+        try:
+            run_ticks(round(self.cfg.emulator.tick_s * 1e9), self.step, stop, overrun)
+        finally:
+            stop.set()
+            # an undrained channel stalls close(); one still borrowed by the receiver blocked
+            # in recv() is empty, and closing the session wakes it (RuntimeError: borrowed)
+            with contextlib.suppress(zenoh.ZError, RuntimeError):
+                self.bus.setpoint.undeclare()
+            receiver.join(1.0)
 
     def _run_lockstep(self, stop: StopFlag) -> None:
         stats = DecodeStats()

@@ -1,10 +1,10 @@
-"""`handarm sim SCENARIO` and `handarm demo` (the in-process simulations)."""
+"""`handarm sim SCENARIO`: one of the report's simulations in process (`handarm demo` runs them
+all, deploy/demo.py)."""
 
 from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
@@ -38,11 +38,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_config_options(p)
     p.set_defaults(func=cmd_sim)
 
-    d = sub.add_parser("demo", help="the main job: every simulation, a summary and the plots")
-    d.add_argument("--out", type=Path, metavar="DIR", help="output directory (default: runs/)")
-    add_config_options(d)
-    d.set_defaults(func=cmd_demo)
-
 
 def cmd_sim(args: argparse.Namespace) -> int:
     cfg = config.load(args.config, args.overrides)
@@ -71,13 +66,3 @@ def summary(all_metrics: list[dict]) -> str:
                 None if dist is None else 1e3 * max(dist)])
     return table(["scenario", "run", "behaviour", "max err mm", "arm start s",
                   "finger offset rad", "chatter", "force err N", "dist err mm"], rows)
-
-
-def cmd_demo(args: argparse.Namespace) -> int:
-    cfg = config.load(args.config, args.overrides)
-    root = args.out or default_out("demo")
-    progress = ProgressLine()
-    results = [run_scenario(name, cfg, root / name, progress.update) for name in SCENARIOS]
-    print(summary(results))
-    print(f"figures, CSV and metrics.json under {root}/", file=sys.stdout)
-    return 0

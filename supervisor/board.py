@@ -23,6 +23,8 @@ from typing import Any, Protocol
 import zenoh
 
 from handarm.protocol import keys, session
+from handarm.protocol import messages as msg
+from handarm.protocol.codec import Encoder
 from handarm.signals import StopFlag
 
 Cycle = Callable[[], None]
@@ -52,6 +54,22 @@ class Inputs:
         for sub in self._subs:
             with contextlib.suppress(RuntimeError, zenoh.ZError):
                 sub.undeclare()
+
+
+class Replies:
+    """A board's answers to the operator commands it handles (ops/reply/<role>): `handarm ctl`
+    waits for the answer to its command (matched by the command's sender and seq)."""
+
+    def __init__(self, zs: zenoh.Session, deployment: str, role: str) -> None:
+        s = keys.stream("ops/reply/{role}")
+        self._pub = session.declare_publisher(zs, s, keys.key(deployment, s, role=role))
+        self._enc = Encoder(msg.OPERATOR_REPLY, role)
+
+    def send(self, command: dict[str, Any], accepted: bool, detail: str) -> None:
+        """Answer the decoded OperatorCommand `command`."""
+        self._pub.put(self._enc.encode({
+            "to": command["sender"], "command_seq": command["seq"], "command": command["command"],
+            "accepted": accepted, "detail": detail[:200]}))
 
 
 class Board(Protocol):

@@ -118,6 +118,7 @@ class ForceAcqBoard:
         self.sub_ops = self.inputs.subscribe(zs, d, "ops/command")
         self.pub = session.declare_publisher(zs, forces, keys.key(d, forces))
         self.enc = Encoder(msg.FILTERED_FORCES, ROLE)
+        self.replies = board.Replies(zs, d, ROLE)
         self.last_tick = 0
 
     def cycles(self) -> list[board.Cycle]:
@@ -170,6 +171,8 @@ class ForceAcqBoard:
                 self.filter.tare()
                 self.log.info("tare over the next %d samples",
                               self.filter.params.tare_samples)
+                self.replies.send(m, True, f"tare over the next "
+                                  f"{self.filter.params.tare_samples} samples")
 
 
 def run(cfg: Config, zconfig: zenoh.Config, stop: StopFlag, log: logging.Logger) -> int:

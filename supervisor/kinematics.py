@@ -8,11 +8,16 @@ that latency is measured from the controllers' sample) and the SolverDiagnostics
 
 Until the first task arrives (`handarm ctl task`, or the launch's scenario) the board sends
 nothing: the controllers stay READY, holding, with no watchdog to trip while the other
-processes are still starting. Bumpless: q_s is seeded from the controllers' held position
-(SystemState.q_cmd in READY, the
-measured position at start and after every reset) whenever the system leaves STARTING or
-SAFE_HOLD; no set-point is sent outside READY and RUNNING. The task's clock runs only while
-the system runs, and a new task or behaviour starts from the current set-point.
+processes are still starting. While the system is READY it sends the held position (a READY
+controller takes nothing else, then RUNS); the task steps once the system RUNS.
+
+Bumpless: q_s is seeded from the controllers' held position
+(SystemState.q_cmd in READY: the measured position at start and after every reset) whenever
+the system leaves STARTING or SAFE_HOLD; no set-point is sent outside READY and RUNNING.
+The task's clock runs only while the system runs: after a reset a task under way resumes
+where it stopped; a new task starts from the current set-point, a new behaviour acts from
+the next cycle. Every operator command the board handles (task, behaviour) is answered on
+ops/reply/kinematics.
 
 A cycle is late when it starts more than one period after the state it serves was sampled,
 or when a state it should have served was skipped.
@@ -21,6 +26,7 @@ or when a state it should have served was skipped.
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import dataclass, replace
 from typing import Any
@@ -31,7 +37,7 @@ import zenoh
 from handarm.config import Config
 from handarm.kinematics import gains, models, solver
 from handarm.kinematics.models import Model, TaskKind
-from handarm.kinematics.solver import Diagnostics, SolverParams
+from handarm.kinematics.solver import Diagnostics, Reference, SolverParams
 from handarm.protocol import keys, session
 from handarm.protocol import messages as msg
 from handarm.protocol.codec import DecodeStats, Encoder
@@ -63,9 +69,13 @@ class StepResult:
 class Kinematics:
     """The board's pure core: task, solver state and set-point integration (no I/O)."""
 
-    def __init__(self, params: SolverParams, task: Task | None) -> None:
+    def __init__(self, params: SolverParams, task: Task | None, resume_s: float = 0.5
+                 ) -> None:
         self.base_params = params
         self.params = params
+        self.resume_s = resume_s
+        self._offset: np.ndarray | None = None  # f(q_held) - x_d at a resume, fading out
+        self._offset_t0 = 0.0
         self.q = np.zeros(msg.SYSTEM_JOINTS)
         self.qdot = np.zeros(msg.SYSTEM_JOINTS)
         self.seeded = False
@@ -77,9 +87,12 @@ class Kinematics:
             self.set_task(task)
 
     def set_task(self, task: Task) -> None:
-        """Take a task (it starts from the current set-point at the next step)."""
+        """Take a task (it starts from the current set-point at the next step); TaskError
+        if it does not fit its model (then nothing changes)."""
+        model = models.get(task.model)
+        TaskLaw(task, model, np.zeros(model.m), 0)  # refuses what the model cannot do
         self.task = task
-        self.model: Model = models.get(task.model)
+        self.model: Model = model
         self.joints = MODEL_JOINTS[task.model]
         self.params = replace(self.base_params, behaviour=task.behaviour or
                               self.base_params.behaviour)
@@ -87,6 +100,7 @@ class Kinematics:
         self.meas_data = self.model.make_data()
         self.state = solver.initial_state(self.model)
         self.law: TaskLaw | None = None  # started at the next step, from the set-point
+        self._offset = None
         self.task_t = 0.0
 
     def set_behaviour(self, name: str) -> None:
@@ -97,12 +111,33 @@ class Kinematics:
             self.law.segment = self._segment
 
     def seed(self, q_held: np.ndarray) -> None:
-        """Bumpless (re)start from the controllers' held position."""
+        """Bumpless (re)start from the controllers' held position: the set-point starts
+        there, with zero velocity. A task not yet started starts from there. A task under
+        way resumes where its clock stopped, with its solver state and alpha latch; the
+        held position lags x_d(t) (servo lag, braking), so x_d starts at f(q_held) and the
+        offset fades out with the time constant `resume_s`: no jump, no lurch at full
+        speed, and the task still ends where it was going."""
         self.q[:] = q_held
         self.qdot[:] = 0.0
-        self.state = solver.initial_state(self.model)
-        self.law = None
         self.seeded = True
+        if self.law is not None:
+            x_held = self.model.kinematics(q_held[self.joints], self.ws.data)[0]
+            self._offset = x_held - self.law.at(self.task_t).x
+            self._offset_t0 = self.task_t
+
+    def reference(self, t: float) -> Reference:
+        """The task's reference at time t, with a resume offset fading out."""
+        assert self.law is not None
+        ref = self.law.at(t)
+        if self._offset is None:
+            return ref
+        w = math.exp(-(t - self._offset_t0) / self.resume_s)
+        if w < 1e-9:
+            self._offset = None
+            return ref
+        xdot = -(w / self.resume_s) * self._offset
+        return replace(ref, x=ref.x + w * self._offset,
+                       xdot=xdot if ref.xdot is None else ref.xdot + xdot)
 
     def step(self, force: np.ndarray) -> StepResult:
         """One cycle: solve at q_s, integrate; `force` = the model's sensed task force."""
@@ -114,9 +149,9 @@ class Kinematics:
             x0 = model.kinematics(q_s, self.ws.data)[0]
             self.law = TaskLaw(self.task, model, x0, self._segment)
         dt = self.params.dt
-        x_d = self.law.at(self.task_t).x  # what f(q_s) should be now (the simulations' x_d)
+        x_d = self.reference(self.task_t).x  # what f(q_s) should be now (the sims' x_d)
         qdot, self.state, diag = solver.step(model, self.state, q_s,
-                                             self.law.at(self.task_t + dt), force,
+                                             self.reference(self.task_t + dt), force,
                                              self.params, self.ws)
         self.q[j] = solver.integrate(q_s, qdot, dt)
         self.qdot[j] = qdot
@@ -152,7 +187,7 @@ def warm_up(params: SolverParams) -> int:
         if model.kind is TaskKind.POINT:
             tasks.append(Task(name="warm-up", kind="force", model=name, force_N=1.0))
         for task in tasks:
-            for behaviour in ("basic", "finger-first"):
+            for behaviour in gains.BEHAVIOURS:  # each may reach projectors the others do not
                 core = Kinematics(replace(params, behaviour=behaviour), task)
                 core.seed(q0)
                 for _ in range(round((1.6 if task.kind == "line" else 0.3) / params.dt)):
@@ -174,7 +209,7 @@ class KinematicsBoard:
         started = time.monotonic()
         log.info("warmed up: %d solver steps in %.1f s", warm_up(params),
                  time.monotonic() - started)
-        self.core = Kinematics(params, None)
+        self.core = Kinematics(params, None, cfg.supervisor.kinematics.resume_s)
         self.stats = {name: DecodeStats() for name in ("state", "forces", "ops")}
         self.tips = np.zeros(9)
         self.forces_ok = False
@@ -189,6 +224,8 @@ class KinematicsBoard:
         self.pub_diag = session.declare_publisher(zs, diag, keys.key(d, diag))
         self.enc_setpoint = Encoder(msg.JOINT_SETPOINT, ROLE)
         self.enc_diag = Encoder(msg.SOLVER_DIAGNOSTICS, ROLE)
+        self._zero = np.zeros(msg.SYSTEM_JOINTS)
+        self.replies = board.Replies(zs, d, ROLE)
 
     def cycles(self) -> list[board.Cycle]:
         return [self.cycle]
@@ -214,6 +251,13 @@ class KinematicsBoard:
         if not self.core.seeded or previous not in ("READY", "RUNNING"):
             self.core.seed(m["q_cmd"])
             self.log.info("seeded at tick %d (system %s)", m["tick"], self.mode)
+        if self.mode == "READY":
+            # A READY controller takes only a set-point at its held position (bumpless) and
+            # then RUNS: send that until every controller runs, then the task goes on.
+            self.pub_setpoint.put(self.enc_setpoint.encode(
+                {"tick": m["tick"], "q": self.core.q, "qdot": self._zero},
+                origin_ns=m["origin_ns"]))
+            return
         self._write(m, self.core.step(self.core.task_force(self.tips)))
 
     def _count_late(self, m: dict[str, Any], started: int) -> None:
@@ -235,16 +279,22 @@ class KinematicsBoard:
             m = self.stats["ops"].decode(msg.OPERATOR_COMMAND, sample.payload.to_bytes())
             if m is None:
                 continue
+            if m["command"] not in ("task", "behaviour"):
+                continue
             try:
                 if m["command"] == "task":
                     task = parse(m["argument"])
                     self.core.set_task(task)
-                    self.log.info("task %s (%s, %s)", task.name, task.kind, task.model)
-                elif m["command"] == "behaviour":
+                    detail = f"task {task.name} ({task.kind}, {task.model})"
+                else:
                     self.core.set_behaviour(m["argument"])
-                    self.log.info("behaviour %s", m["argument"])
+                    detail = f"behaviour {m['argument']}"
             except (TaskError, ValueError) as e:
                 self.log.error("operator %s refused: %s", m["command"], e)
+                self.replies.send(m, False, str(e))
+                continue
+            self.log.info("%s", detail)
+            self.replies.send(m, True, detail)
 
     # ---------------------------------------------------------------- write
 

@@ -56,9 +56,10 @@ class KinematicsParams:
     """kinematics: the solver's loop."""
 
     rate_hz: float = 1000.0  # must divide the servo rate (1 / emulator.tick_s)
+    resume_s: float = 0.5  # after a reset, x_d's offset to the held position fades with this
 
     def __post_init__(self) -> None:
-        _positive("kinematics", rate_hz=self.rate_hz)
+        _positive("kinematics", rate_hz=self.rate_hz, resume_s=self.resume_s)
 
 
 @dataclass(frozen=True)

@@ -94,7 +94,7 @@ class SetpointGuard:
             j = int(np.flatnonzero(low | high)[0])
             return f"joint {j} position {q[j]:.4f} outside [{self.qlim[0, j]:.4f}, " \
                    f"{self.qlim[1, j]:.4f}] rad"
-        fast = np.abs(qdot) > self.qdot_max
+        fast = np.abs(qdot) > self.qdot_max * (1.0 + 1e-9)  # the solver scales to the limit
         if fast.any():
             j = int(np.flatnonzero(fast)[0])
             return f"joint {j} velocity {qdot[j]:.3f} above {self.qdot_max[j]:.3f} rad/s"
@@ -265,6 +265,7 @@ class ServoComm:
         self.pub_command = {c: session.declare_publisher(zs, cm, keys.key(d, cm, c))
                             for c in CONTROLLERS}
         self.enc_command = {c: Encoder(msg.CONTROLLER_COMMAND, ROLE) for c in CONTROLLERS}
+        self.replies = board.Replies(zs, d, ROLE)
         self._status_every = 1.0 / self.params.status_hz
         self._status_sent_s = -1.0
 
@@ -385,9 +386,12 @@ class ServoComm:
             if m["command"] == "estop":
                 self.log.warning("operator estop (%s)", m["argument"] or "no reason given")
                 self.supervisor.trip("operator estop")
+                self.replies.send(m, True, f"safe hold ({self.supervisor.fault})")
             elif m["command"] == "reset":
                 refused = self.supervisor.request_reset(now)
                 self.log.warning("operator reset %s", refused or "taken")
+                self.replies.send(m, refused is None, refused or
+                                  "resetting every controller (READY once at standstill)")
 
     def _command(self, c: str, command: str, reason: str) -> None:
         self.pub_command[c].put(self.enc_command[c].encode(

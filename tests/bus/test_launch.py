@@ -46,7 +46,10 @@ def test_puma_finger_line_on_the_bus(tmp_path: Path) -> None:
     m = s["metrics"]
     assert m["latch_time_s"] is not None and m["arm_start_time_s"] >= m["latch_time_s"] - 0.01
     assert max(abs(v) for v in m["finger_final_offset_rad"]) < 1e-3  # finger restored
-    assert s["tracking"]["measured_max_error_m"] > 0 and s["tracking"]["lag_bound_m"] > 0
+    assert 0 < s["tracking"]["measured_max_error_m"] < s["tracking"]["lag_bound_m"]
+    # every controller took every set-point (the first one at its held position)
+    assert {c: v["rejected"] for c, v in s["controllers"].items()} == dict.fromkeys(
+        ("hand_a", "hand_b", "puma"), 0)
     assert s["latency_us"]["count"] > 1000 and s["loop_rate_hz"] > 0
     # the recording: every message, no gap, readable with the mcap package's reader
     r = s["recording"]
@@ -55,7 +58,9 @@ def test_puma_finger_line_on_the_bus(tmp_path: Path) -> None:
     for topic, _, _ in recording.messages(Path(r["path"])):
         topics[topic] = topics.get(topic, 0) + 1
     assert sum(topics.values()) == r["messages"]
-    assert topics["handarm/default/sys/setpoint"] == topics["handarm/default/sys/diag"]
+    # a diagnostics message per step; before the first, the held position while READY
+    held = topics["handarm/default/sys/setpoint"] - topics["handarm/default/sys/diag"]
+    assert 0 < held < 200
     assert {t.split("/", 2)[2] for t in topics} >= {
         "ctrl/puma/state", "ctrl/hand_b/setpoint", "sensors/raw", "sys/state", "sys/forces",
         "sys/setpoint", "sys/diag", "sys/status", "truth", "ops/command"}
@@ -66,6 +71,31 @@ def test_puma_finger_line_on_the_bus(tmp_path: Path) -> None:
     rebuilt = json.loads(again.stdout)
     assert rebuilt["tracking"] == s["tracking"]
     assert (out / "task.png").stat().st_size > 10_000
+
+
+def test_puma_finger_force_on_the_bus(tmp_path: Path) -> None:
+    """The fingertip pushes 5 N on a surface 3 mm in front of it (Figs. 9-10 on the bus)."""
+    out = tmp_path / "run"
+    proc = subprocess.run([*LAUNCH, "--scenario", "puma-finger-force", "--out", str(out),
+                           "--json", "--no-plots", *CI, "--duration", "3.5"],
+                          capture_output=True, text=True, timeout=TIMEOUT_S)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    s = json.loads(proc.stdout)
+    assert {c: v["rejected"] for c, v in s["controllers"].items()} == dict.fromkeys(
+        ("hand_a", "hand_b", "puma"), 0)
+    assert s["metrics"]["final_force_error_N"] < 0.5  # the force loop settled on F_d
+    assert s["recording"]["sequence_gaps"] == 0
+    # the truth: the real fingertip touches the surface and presses with F_d at the end
+    pressed: dict[int, float] = {}
+    last_step = 0
+    for topic, _, m in recording.messages(Path(s["recording"]["path"])):
+        if topic.endswith("/truth"):
+            pressed[m["tick"]] = -m["tips"][0]  # the plane pushes back along its normal, -x
+        elif topic.endswith("/sys/diag"):
+            last_step = max(last_step, m["tick"])
+    tail = np.array([f for t, f in pressed.items() if last_step - 500 < t <= last_step])
+    assert len(tail) > 400 and np.abs(tail - 5.0).max() < 0.5
+    assert pressed[min(pressed)] == 0.0  # no contact at the start
 
 
 def test_a_killed_process_ends_the_run_in_safe_hold(tmp_path: Path) -> None:

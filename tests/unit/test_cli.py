@@ -7,6 +7,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
+from handarm.cli import BENCHES, COMMANDS, parser
+
 SHORT = ["--set", "scenarios.planar_line.duration_s=0.4", "--set",
          "scenarios.planar_line.hold_s=0.1"]
 
@@ -60,3 +64,22 @@ def test_config_file_errors(tmp_path: Path) -> None:
                    str(tmp_path / "o"), cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert json.loads(proc.stdout)["runs"]["modified"]["steps"] == 400
+
+
+@pytest.mark.parametrize("argv", [[name] for name in COMMANDS] + [["bench", name]
+                                                                  for name in BENCHES])
+def test_every_command_of_the_table_is_registered_by_its_module(argv: list[str]) -> None:
+    with pytest.raises(SystemExit) as info:
+        parser(argv).parse_args([*argv, "--help"])
+    assert info.value.code == 0
+
+
+def test_a_command_imports_only_its_own_module() -> None:
+    """`handarm ctl` starts in ~0.3 s: no matplotlib, no emulator (a process started beside a
+    running control loop must cost it little)."""
+    code = ("import sys; from handarm.cli import parser; parser(['ctl']); "
+            "print(sorted(m for m in ('matplotlib', 'handarm.servo_emulator.plant', "
+            "'handarm.sim.experiment') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout
+    assert out.strip() == "[]"

@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from handarm.protocol import codec
 from handarm.protocol import messages as m
 from handarm.protocol.codec import DecodeStats, Encoder, Header, ProtocolError, SeqTracker
-from handarm.protocol.schema import HEADER, Schema
+from handarm.protocol.schema import HEADER, Field, Schema
 
 EPOCH = 1_765_000_000_000_000_000  # a wall-clock ns epoch (Dec 2025)
 PI = math.pi
@@ -76,6 +76,9 @@ def sample(schema: Schema, controller: str = "puma") -> dict[str, Any]:
                     rejected=0)
     if schema is m.OPERATOR_COMMAND:
         return dict(command="task", argument='[task]\nkind = "line"\nlength = 0.15\n')
+    if schema is m.OPERATOR_REPLY:
+        return dict(to="operator/ctl-4242", command_seq=3, command="reset", accepted=False,
+                    detail="cannot reset: controller puma silent for 300 ms")
     raise AssertionError(f"no sample for {schema.name}")
 
 
@@ -143,7 +146,12 @@ def test_round_trip(schema: Schema, controller: str) -> None:
 
 def test_every_schema_has_a_sample() -> None:
     assert {s.name for s in m.ALL} == {s.name for s, _ in CASES}
-    assert len(m.ALL) == 13
+    assert len(m.ALL) == 14
+
+
+def test_a_schema_cannot_redeclare_a_header_field() -> None:
+    with pytest.raises(ValueError, match="seq declared twice"):
+        Schema("Reply", 1, "", (Field("seq", "int"),))
 
 
 def test_encoder_counts_seq_and_takes_numpy() -> None:

@@ -12,7 +12,8 @@ def test_every_message_schema_has_one_stream_and_every_role_is_known() -> None:
     schemas = [s.schema for s in keys.STREAMS if s.schema is not None]
     assert sorted(x.name for x in schemas) == sorted(x.name for x in msg.ALL)
     for s in keys.STREAMS:
-        assert s.publisher in (*keys.ROLES, "*")
+        assert s.publisher == "*" or set(s.publisher if isinstance(s.publisher, tuple)
+                                          else (s.publisher,)) <= set(keys.ROLES)
         assert set(s.subscribers) <= set(keys.ROLES)
 
 
@@ -33,6 +34,9 @@ def test_only_servo_comm_publishes_controller_setpoints() -> None:
     assert keys.publications("d", "monitor") == ("handarm/d/proc/monitor/alive",)
     assert "handarm/d/sys/setpoint" in keys.publications("d", "kinematics")
     assert "handarm/d/sys/forces" in keys.publications("d", "force_acq")
+    # each board answers operator commands on its own key; the operator only asks
+    assert "handarm/d/ops/reply/kinematics" in keys.publications("d", "kinematics")
+    assert not any("ops/reply" in k for k in keys.publications("d", "operator"))
 
 
 def test_the_recorder_hears_every_message_stream_and_the_supervisor_no_truth() -> None:

@@ -53,6 +53,43 @@ def test_kinematics_seed_is_bumpless_and_task_starts_from_the_setpoint() -> None
     assert r.x_d == pytest.approx(models.get("puma-finger").task(held[:9]), abs=1e-12)
 
 
+def test_a_task_under_way_resumes_after_a_reset_without_a_jump() -> None:
+    """Estop at 2 s, the held position 5 mm short of x_d: x_d restarts at f(q_held), the
+    offset fades out (resume_s), and the line still ends where it was going."""
+    cfg = config.Config()
+    pf = models.get("puma-finger")
+    core = Kinematics(cfg.solver, LINE, resume_s=0.2)
+    core.seed(HAND_ARM.q0)
+    for _ in range(2000):
+        core.step(np.zeros(3))
+    x_before = core.reference(core.task_t).x.copy()
+    held = core.q.copy()
+    held[0] -= 5e-3 / 0.7  # the arm braked ~5 mm short (joint 1, 0.7 m of reach)
+    core.seed(held)
+    x_held = pf.task(held[:9])
+    assert core.reference(core.task_t).x == pytest.approx(x_held, abs=1e-12)  # no jump
+    assert np.linalg.norm(x_held - x_before) > 3e-3
+    r = core.step(np.zeros(3))
+    assert np.abs(r.q - held).max() < 1e-3 * 6.0  # one step at most qdot_max * T
+    assert r.diag.e_norm < 1e-4  # nothing to catch up with at once
+    while not core.law.done(core.task_t):
+        core.step(np.zeros(3))
+    for _ in range(round(4 * 0.2 / cfg.solver.dt)):  # the offset is gone (e^-4 of 5 mm)
+        core.step(np.zeros(3))
+    goal = pf.task(HAND_ARM.q0[:9]) + np.array([0.0, 0.15, 0.0])
+    assert core.reference(core.task_t).x == pytest.approx(goal, abs=1e-9)
+
+
+def test_a_task_the_model_cannot_do_is_refused_and_changes_nothing() -> None:
+    core = Kinematics(config.Config().solver, LINE)
+    with pytest.raises(TaskError, match="point task model"):
+        core.set_task(Task(name="push", kind="force", model="hand-arm", force_N=1.0))
+    with pytest.raises(TaskError, match="direction needs"):
+        core.set_task(Task(name="bad", kind="line", model="hand-arm", length_m=0.1,
+                           duration_s=1.0, direction=(0.0, 1.0)))
+    assert core.task is LINE
+
+
 def test_behaviour_change_is_validated() -> None:
     core = Kinematics(config.Config().solver, LINE)
     core.set_behaviour("arm-only")

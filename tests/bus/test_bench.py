@@ -1,0 +1,33 @@
+"""`handarm bench latency` end to end: the system, then the baseline relay on the same router.
+The figures are measured, never asserted (CI shares its cores): only their consistency is."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+CI = ["--set", "emulator.watchdog_s=0.1"]  # see test_launch.py
+
+
+def test_bench_latency_json(tmp_path: Path) -> None:
+    out = tmp_path / "bench"
+    proc = subprocess.run([sys.executable, "-m", "handarm.cli", "bench", "latency",
+                           "--duration", "3", "--rate", "500", "--json", "--out", str(out),
+                           *CI], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    r = json.loads(proc.stdout)
+    assert r == json.loads((out / "bench.json").read_text())
+    assert r["rate_hz"] == 500 and 0.0 <= r["late_fraction"] <= 1.0
+    e2e, base = r["end_to_end"], r["baseline"]
+    assert 0 < e2e["p50"] <= e2e["p90"] <= e2e["p99"] <= e2e["max"]
+    assert 0 < base["p50"] <= base["p99"]
+    assert r["ratio"] == pytest.approx(e2e["p50"] / base["p50"])
+    # about one cycle per kinematics period of each run (3 s at 500 Hz), system and baseline
+    assert 300 < e2e["count"] <= 1500 and 300 < base["count"] <= 1500
+    assert set(r["hops"]) == set(base["hops"]) == {"state", "solve", "forward", "deliver"}
+    assert base["payload_bytes"]["sys/state"] > base["payload_bytes"]["ctrl/puma/setpoint"]
+    assert set(r["processes"].values()) == {0}

@@ -1,0 +1,154 @@
+"""`handarm ctl` against a launched system (real router, real processes), as a user steers it.
+
+One run: `handarm launch --scenario hold` (interactive); then `ctl task` (a finger-first line
+slow enough that the finger alone moves for ~5 s), `ctl behaviour arm-only`, `ctl estop`,
+`ctl reset`, and Ctrl-C. What the joints did is read back from the recording, tick by tick.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from handarm.deploy import recording
+from handarm.kinematics import models
+from handarm.supervisor.task import Task, to_toml
+
+HANDARM = [sys.executable, "-m", "handarm.cli"]
+CI = ["--set", "emulator.watchdog_s=0.1"]  # see test_launch.py
+TIMEOUT_S = 300
+ARM, FINGER = slice(0, 6), slice(6, 9)
+STILL = 1e-9  # rad/s: a joint the projector blocks does not move at all
+DT = 1e-3  # the kinematics period (1 kHz)
+
+
+def ctl(run: Path, *args: str) -> dict[str, Any]:
+    proc = subprocess.run([*HANDARM, "ctl", "--run", str(run), "--json", *args],
+                          capture_output=True, text=True, timeout=60)
+    out = json.loads(proc.stdout) if proc.stdout.strip() else {}
+    assert proc.returncode == 0 and out.get("ok"), (args, proc.stdout, proc.stderr[-2000:])
+    return out
+
+
+def wait_running(run: Path, proc: subprocess.Popen[str]) -> None:
+    end = time.monotonic() + TIMEOUT_S
+    while not (run / "launch.json").exists() or "endpoint" not in json.loads(
+            (run / "launch.json").read_text()):
+        assert proc.poll() is None and time.monotonic() < end, "the launch did not start"
+        time.sleep(0.2)
+    while True:
+        status = subprocess.run([*HANDARM, "ctl", "--run", str(run), "--json", "status"],
+                                capture_output=True, text=True, timeout=60)
+        mode = json.loads(status.stdout).get("mode") if status.returncode == 0 else None
+        if mode == "RUNNING":
+            return
+        assert mode != "SAFE_HOLD", status.stdout
+        assert proc.poll() is None and time.monotonic() < end, "the system is not RUNNING"
+        time.sleep(0.5)
+
+
+def read_back(path: Path) -> tuple[dict[int, Any], dict[int, Any], dict[int, Any]]:
+    """{tick: sys/state}, {tick: sys/setpoint}, {tick: sys/diag} of the recording."""
+    states, setpoints, diags = {}, {}, {}
+    for topic, _, m in recording.messages(path):
+        if topic.endswith("/sys/state"):
+            states[m["tick"]] = m
+        elif topic.endswith("/sys/setpoint"):
+            setpoints[m["tick"]] = m
+        elif topic.endswith("/sys/diag"):
+            diags[m["tick"]] = m
+    return states, setpoints, diags
+
+
+def test_ctl_changes_behaviour_estop_holds_reset_resumes_without_a_jump(tmp_path: Path
+                                                                        ) -> None:
+    run = tmp_path / "run"
+    line = tmp_path / "line.toml"
+    line.write_text(to_toml(Task(name="slow-line", kind="line", behaviour="finger-first",
+                                 length_m=0.15, duration_s=20.0, hold_s=1.0)))
+    proc = subprocess.Popen([*HANDARM, "launch", "--scenario", "hold", "--out", str(run),
+                             "--json", "--no-plots", *CI],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_running(run, proc)
+        assert ctl(run, "task", str(line))["detail"].startswith("task slow-line")
+        time.sleep(1.0)
+        assert ctl(run, "behaviour", "arm-only")["mode"] == "RUNNING"
+        time.sleep(1.0)
+        assert ctl(run, "estop", "pytest")["mode"] == "SAFE_HOLD"
+        time.sleep(1.0)
+        status = ctl(run, "status")
+        assert status["mode"] == "SAFE_HOLD" and status["fault"] == "operator estop"
+        assert {c["mode"] for c in status["controllers"].values()} == {"SAFE_HOLD"}
+        assert ctl(run, "reset")["mode"] in ("READY", "RUNNING")
+        time.sleep(1.5)
+        assert ctl(run, "status")["task"]["name"] == "slow-line"
+        proc.send_signal(signal.SIGINT)  # Ctrl-C ends an interactive run normally
+        stdout, stderr = proc.communicate(timeout=TIMEOUT_S)
+    finally:
+        if proc.poll() is None:  # a failed step: stop the system in order, then give up
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.communicate(timeout=90)
+            except subprocess.TimeoutExpired:
+                proc.kill()  # its children get SIGTERM (processes._die_with_parent)
+                proc.communicate()
+    assert proc.returncode == 0, stderr[-3000:]
+    summary = json.loads(stdout)
+    assert set(summary["processes"].values()) == {0}
+    assert summary["recording"]["sequence_gaps"] == 0
+    states, setpoints, diags = read_back(run / "recording.mcap")
+    ticks = np.array(sorted(states))
+    mode = {t: states[t]["mode"] for t in ticks}
+    # the estop's safe hold (the run ends in another one: the launch stops kinematics first)
+    hold_start = next(t for t in ticks if mode[t] == "SAFE_HOLD")
+    hold_end = next(t for t in ticks if t > hold_start and mode[t] != "SAFE_HOLD") - 1
+    assert all(mode[t] == "SAFE_HOLD" for t in ticks if hold_start <= t <= hold_end)
+    qdot = {t: np.asarray(setpoints[t]["qdot"]) for t in setpoints}
+
+    # finger-first, before the latch: the finger alone moves, the Puma is still
+    first = [t for t, d in diags.items() if d["task"] == "slow-line"
+             and d["behaviour"] == "finger-first" and not d["latched"]]
+    assert len(first) > 200
+    assert max(np.abs(qdot[t][ARM]).max() for t in first) < STILL
+    assert max(np.abs(qdot[t][FINGER]).max() for t in first) > 1e-3
+    # arm-only (P_P) from the next cycle on: the finger is blocked, the Puma moves
+    arm = [t for t, d in diags.items() if d["behaviour"] == "arm-only" and t < hold_start]
+    assert len(arm) > 200 and min(arm) > max(first)
+    assert max(np.abs(qdot[t][FINGER]).max() for t in arm) < STILL
+    assert max(np.abs(qdot[t][ARM]).max() for t in arm) > 1e-3
+
+    # estop: no set-point while held; the joints come to rest and stay there
+    assert not [t for t in setpoints if hold_start <= t <= hold_end]
+    assert hold_end - hold_start > 500
+    rest = np.array([states[t]["q"] for t in ticks if hold_start + 300 <= t <= hold_end])
+    assert np.abs(rest - rest[0]).max() < 1e-3  # rad: encoder noise and quantisation only
+
+    # reset: the first set-point is the held position, then no jump and no lurch
+    after = sorted(t for t in setpoints if t > hold_end)
+    assert len(after) > 500
+    t0 = after[0]
+    q_held = np.asarray(states[t0]["q_cmd"])
+    assert np.abs(np.asarray(setpoints[t0]["q"]) - q_held).max() < 1e-4
+    qdot_max = models.get("hand-arm").qdot_max
+    early = [t for t in after if t < t0 + 500]
+    assert max(np.abs(qdot[t] / qdot_max).max() for t in early) < 0.5
+    # the held position goes out while READY, then the task steps again (RUNNING)
+    stepped = sorted(t for t in diags if t > hold_end)
+    assert all(np.all(qdot[t] == 0.0) for t in after if t < stepped[0])
+    assert diags[stepped[0]]["e_norm"] < 5e-4  # x_d starts at the held position
+    # ... and the line goes on from where it stopped, under arm-only
+    assert diags[stepped[-1]]["task_t"] > diags[stepped[0]]["task_t"] + 0.5
+    assert diags[stepped[-1]]["behaviour"] == "arm-only"
+    # every set-point step after the reset, as a fraction of the joint's velocity limit
+    steps = [(np.abs(np.asarray(setpoints[b]["q"]) - np.asarray(setpoints[a]["q"]))
+              / ((b - a) * DT * qdot_max)).max() for a, b in itertools.pairwise(after)]
+    assert max(steps) < 0.5
