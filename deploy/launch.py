@@ -70,6 +70,7 @@ class System:
     exit_codes: dict[str, int] = field(default_factory=dict)
     endpoint: str = ""
     dead: str | None = None
+    safe_holds: list[str] = field(default_factory=list)  # faults seen while running
 
     @property
     def recording(self) -> Path:
@@ -231,6 +232,7 @@ def launch(scenario: str, config_path: Path | None, overrides: Sequence[str], ou
             error = error or f"recording: {e}"
     summary["processes"] = codes
     summary["dead"] = system.dead
+    summary["safe_holds"] = system.safe_holds
     summary["error"] = error
     summary["ok"] = error is None and all(c == 0 for c in codes.values())
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
@@ -250,8 +252,12 @@ def _run_task(system: System, op: Operator, sc: scenarios.BusScenario,
     op.wait(lambda o: o.diag is not None and o.diag["task"] == sc.task.name
             and o.mode() == "RUNNING", 10.0, f"task {sc.task.name} running", system.check)
     start = time.monotonic()
+    held = False
     while not stop.wait(0.05):
         system.check()
+        if op.mode() == "SAFE_HOLD" and not held:
+            system.safe_holds.append(str(op.status["fault"]))
+        held = op.mode() == "SAFE_HOLD"
         if sc.interactive:
             t = time.monotonic() - start
         elif op.mode() == "SAFE_HOLD":

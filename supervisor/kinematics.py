@@ -1,10 +1,11 @@
 """Board 3, kinematics: the report's solver at a fixed rate on the bus.
 
 One loop, driven by the system state (the hardware's clock sets the rate; `rate_hz` takes
-every k-th servo tick): read the newest SystemState, the newest FilteredForces and any
-operator command; update with `Kinematics.step` (pure: solver.step on the set-point's own
-joint vector q_s, then q_s += T qdot); write the JointSetpoint (origin_ns of the state, so
-that latency is measured from the controllers' sample) and the SolverDiagnostics.
+one state per k servo ticks: the first at or after each k-th tick): read the newest
+SystemState, the newest FilteredForces and any operator command; update with
+`Kinematics.step` (pure: solver.step on the set-point's own joint vector q_s, then
+q_s += T qdot); write the JointSetpoint (origin_ns of the state, so that latency is measured
+from the controllers' sample) and the SolverDiagnostics.
 
 Until the first task arrives (`handarm ctl task`, or the launch's scenario) the board sends
 nothing: the controllers stay READY, holding, with no watchdog to trip while the other
@@ -19,8 +20,8 @@ where it stopped; a new task starts from the current set-point, a new behaviour 
 the next cycle. Every operator command the board handles (task, behaviour) is answered on
 ops/reply/kinematics.
 
-A cycle is late when it starts more than one period after the state it serves was sampled,
-or when a state it should have served was skipped.
+A cycle is late when it starts more than one period after the state of its due tick was
+sampled (a cycle that served a later state, or none, was late by those ticks too).
 """
 
 from __future__ import annotations
@@ -213,7 +214,8 @@ class KinematicsBoard:
         self.stats = {name: DecodeStats() for name in ("state", "forces", "ops")}
         self.tips = np.zeros(9)
         self.forces_ok = False
-        self.last_tick = -1
+        self.tick_ns = round(cfg.emulator.tick_s * 1e9)
+        self.next_tick = 0  # the servo tick the next cycle is due at
         self.late = self.n_cycles = 0
         self.mode = "STARTING"
         setpoint, diag = keys.stream("sys/setpoint"), keys.stream("sys/diag")
@@ -241,9 +243,12 @@ class KinematicsBoard:
         m = self.stats["state"].decode(msg.SYSTEM_STATE, sample.payload.to_bytes())
         self._drain_forces()
         self._drain_ops()
-        if m is None or m["tick"] % self.every:
+        if m is None or m["tick"] < self.next_tick:
             return
+        # the first state at or after the due tick (the ring holds only the newest: waiting
+        # for an exact multiple lost the whole cycle whenever that one state was overwritten)
         self._count_late(m, started)
+        self.next_tick = (m["tick"] // self.every + 1) * self.every
         previous, self.mode = self.mode, m["mode"]
         if self.mode not in ("READY", "RUNNING") or self.core.task is None:
             self.core.seeded = False
@@ -261,11 +266,12 @@ class KinematicsBoard:
         self._write(m, self.core.step(self.core.task_force(self.tips)))
 
     def _count_late(self, m: dict[str, Any], started: int) -> None:
+        """Late: started more than one period after the due tick's state was sampled (its
+        time estimated from the state taken: origin - the ticks it came after the due one)."""
         self.n_cycles += 1
-        skipped = self.last_tick >= 0 and m["tick"] - self.last_tick > self.every
-        if skipped or started - m["origin_ns"] > self.period_ns:
+        due = self.next_tick if self.n_cycles > 1 else m["tick"]
+        if (m["tick"] - due) * self.tick_ns + started - m["origin_ns"] > self.period_ns:
             self.late += 1
-        self.last_tick = m["tick"]
 
     def _drain_forces(self) -> None:
         sample = self.sub_forces.try_recv()  # a ring of depth 1: the newest
