@@ -48,6 +48,7 @@ class Process:
             self._log.close()
             raise
         self.nice = self._renice(nice) if nice else 0
+        self._terminated = False  # SIGTERM sent
 
     def _renice(self, nice: int) -> int:
         """Set the child's niceness at once (its threads, all created later, inherit it);
@@ -78,13 +79,17 @@ class Process:
     def signal(self, signum: int) -> None:
         if self.proc.poll() is None:
             self.proc.send_signal(signum)
+            self._terminated |= signum == signal.SIGTERM
 
     def stop(self, timeout: float = 5.0) -> int:
         """SIGTERM, wait; if it does not stop, SIGABRT (its stacks go to the log), then SIGKILL.
         Returns the exit code (negative: the signal that ended it)."""
         try:
             if self.proc.poll() is None:
-                self.proc.terminate()
+                # once only: a second SIGTERM can land while the interpreter shuts down, after
+                # Python has put the default handlers back, and kill it (exit -15)
+                if not self._terminated:
+                    self.proc.terminate()
                 try:
                     self.proc.wait(timeout)
                 except subprocess.TimeoutExpired:
