@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from handarm.kinematics import gains
-from handarm.protocol import keys, session
+from handarm.protocol import credentials, keys, session
 from handarm.supervisor.task import parse
 
 from .operator import Operator
@@ -46,6 +46,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                        help="a launch's output directory (default: the newest running one "
                        "under runs/)")
     p.add_argument("--deployment", help="the deployment name (default: the run's)")
+    p.add_argument("--users", type=Path, metavar="FILE",
+                   help="a secured bus's credentials file (default: the run's); ctl logs "
+                   "in as the operator role")
     p.add_argument("--timeout", type=float, default=5.0, metavar="S",
                    help="how long to wait for an answer (default 5 s)")
     p.add_argument("--json", action="store_true", help="print the outcome as JSON")
@@ -63,10 +66,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def find_system(run: Path | None, connect: str | None, deployment: str | None
-                ) -> tuple[str, str]:
-    """(router endpoint, deployment) of the system to steer."""
+                ) -> tuple[str, str, Path | None]:
+    """(router endpoint, deployment, credentials file of a secured bus) to steer."""
     if connect is not None:
-        return connect, deployment or "default"
+        return connect, deployment or "default", None
     if run is not None:
         info = _launch_info(run / "launch.json")
         if info is None:
@@ -80,7 +83,9 @@ def find_system(run: Path | None, connect: str | None, deployment: str | None
                                     "`handarm launch --scenario hold`), or give --run DIR or "
                                     "--connect ENDPOINT")
         info = max(infos, key=lambda t: t[0])[1]
-    return str(info["endpoint"]), deployment or str(info["deployment"])
+    users = info.get("users")
+    return (str(info["endpoint"]), deployment or str(info["deployment"]),
+            None if users is None else Path(users))
 
 
 def _launch_info(path: Path) -> dict[str, Any] | None:
@@ -107,9 +112,12 @@ def cmd_ctl(args: argparse.Namespace) -> int:
     if not args.timeout > 0:
         raise ValueError(f"--timeout must be > 0, got {args.timeout}")
     argument = _checked_argument(args)
-    endpoint, deployment = find_system(args.run, args.connect, args.deployment)
+    endpoint, deployment, users = find_system(args.run, args.connect, args.deployment)
+    users = args.users or users
     keys.prefix(deployment)  # ValueError for a bad name
-    zconf = session.make_config("client", [endpoint])
+    zconf = session.make_config("client", [endpoint]) if users is None else \
+        session.make_config("client", [endpoint], user="operator",
+                            password=credentials.password(users, "operator"))
     with session.open_session(zconf) as zs:
         op = Operator(zs, deployment, sender=f"operator/ctl-{os.getpid()}")
         try:

@@ -31,7 +31,7 @@ from typing import Any
 from handarm import config
 from handarm.console import ProgressLine
 from handarm.net import free_port, wait_listening
-from handarm.protocol import session
+from handarm.protocol import credentials, session
 from handarm.signals import StopFlag
 from handarm.sim.cli import add_config_options
 from handarm.supervisor.task import to_toml
@@ -65,6 +65,7 @@ class System:
     config_args: list[str]
     out: Path
     record: bool = True
+    users: Path | None = None  # a secured bus: its credentials file (protocol/credentials.py)
     log: logging.Logger = field(default_factory=lambda: logging.getLogger("handarm.launch"))
     processes: dict[str, Process] = field(default_factory=dict)
     exit_codes: dict[str, int] = field(default_factory=dict)
@@ -86,8 +87,10 @@ class System:
         """Router, recorder, hardware and boards; returns once each holds its token."""
         port = free_port()
         self.endpoint = f"tcp/127.0.0.1:{port}"
-        connect = ["--connect", self.endpoint]
-        self._start("router", ["router", "--listen", self.endpoint])
+        secured = [] if self.users is None else ["--users", str(self.users)]
+        connect = ["--connect", self.endpoint, *secured]
+        self._start("router", ["router", "--listen", self.endpoint, *secured,
+                               *(["--deployment", deployment] if secured else [])])
         wait_listening(port, START_TIMEOUT_S)
         self.check()
         if self.record:
@@ -98,6 +101,13 @@ class System:
             self._start(name, [*args, *connect, *self.config_args])
         (self.out / "processes.json").write_text(json.dumps(
             {name: p.pid for name, p in self.processes.items()}) + "\n", encoding="utf-8")
+
+    def session_config(self) -> Any:
+        """The launch's own (operator) session on the router."""
+        if self.users is None:
+            return session.make_config("client", [self.endpoint])
+        return session.make_config("client", [self.endpoint], user="operator",
+                                   password=credentials.password(self.users, "operator"))
 
     def check(self) -> None:
         """LaunchError naming the first process that is no longer running."""
@@ -146,6 +156,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="output directory (default: runs/launch-SCENARIO-TIME)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
+    p.add_argument("--secure", action="store_true",
+                   help="secure the bus: usrpwd logins (one user per role) and the key "
+                   "table's access control, default deny")
+    p.add_argument("--users", type=Path, metavar="FILE", default=credentials.DEFAULT,
+                   help=f"the credentials file of --secure (default {credentials.DEFAULT}; "
+                   "created with random passwords, mode 0600, if missing)")
     add_config_options(p)
     p.set_defaults(func=cmd_launch)
 
@@ -155,7 +171,8 @@ def cmd_launch(args: argparse.Namespace) -> int:
         raise ValueError(f"--duration must be > 0, got {args.duration}")
     out = args.out or Path("runs") / f"launch-{args.scenario}-{time.strftime('%Y%m%d-%H%M%S')}"
     summary = launch(args.scenario, args.config, args.overrides, out, args.duration,
-                     plots=not args.no_plots, progress=not args.json)
+                     plots=not args.no_plots, progress=not args.json,
+                     users=args.users if args.secure else None)
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
@@ -168,11 +185,13 @@ Between = Callable[[System, config.Config], dict[str, Any]]
 
 def launch(scenario: str, config_path: Path | None, overrides: Sequence[str], out: Path,
            duration: float | None = None, *, plots: bool = True, progress: bool = True,
-           between: Between | None = None) -> dict[str, Any]:
+           between: Between | None = None, users: Path | None = None) -> dict[str, Any]:
     """Run one scenario on a launched system; the summary (report.summarise + processes).
 
     `between(system, cfg)` runs once every process but the router has stopped (e.g. the
-    latency baseline, on the same router); its dict joins the summary."""
+    latency baseline, on the same router); its dict joins the summary. `users`: a secured
+    bus (the router's access control, every process logged in as its role) with this
+    credentials file, created if missing."""
     base = config.load(config_path, overrides)
     sc = scenarios.build(scenario, base)
     all_overrides = [*sc.overrides, *overrides]  # the user's --set win over the scenario's
@@ -188,17 +207,17 @@ def launch(scenario: str, config_path: Path | None, overrides: Sequence[str], ou
         "overrides": all_overrides, "task": to_toml(sc.task)}, indent=2) + "\n",
         encoding="utf-8")
     stop = StopFlag().install()
-    system = System(config_args, out)
+    system = System(config_args, out, users=None if users is None else credentials.ensure(users))
     line = ProgressLine() if progress else None
     error: str | None = None
     try:
         system.start(cfg.bus.deployment)
         info = {**json.loads((out / "launch.json").read_text(encoding="utf-8")),
                 "endpoint": system.endpoint, "deployment": cfg.bus.deployment,
-                "pid": os.getpid()}  # what `handarm ctl` needs
+                "pid": os.getpid(),  # what `handarm ctl` needs (the path, never a password)
+                "users": None if system.users is None else str(system.users)}
         (out / "launch.json").write_text(json.dumps(info, indent=2) + "\n", encoding="utf-8")
-        zconf = session.make_config("client", [system.endpoint])
-        with session.open_session(zconf) as zs:
+        with session.open_session(system.session_config()) as zs:
             op = Operator(zs, cfg.bus.deployment, sender="operator/launch")
             try:
                 if line:

@@ -302,4 +302,4 @@ def cmd_record(args: argparse.Namespace) -> int:
     out = check_out(args.out)
     logger = log.setup(ROLE, args.log_level)
     stop = StopFlag().install()
-    return run(cfg.bus.deployment, session.config_from_args(args), out, stop, logger)
+    return run(cfg.bus.deployment, session.config_from_args(args, ROLE), out, stop, logger)

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
+from typing import Any
 
 from handarm import log
-from handarm.protocol import session
+from handarm.protocol import acl, credentials, session
 from handarm.signals import StopFlag
 
 
@@ -13,16 +15,31 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("router", help="run a Zenoh router for the processes to meet at")
     p.add_argument("--listen", "-l", metavar="ENDPOINT", action="append", default=None,
                    help="endpoint to listen on (repeatable; default tcp/127.0.0.1:7447)")
+    p.add_argument("--users", type=Path, metavar="FILE",
+                   help="secure the bus: usrpwd authentication with this credentials file "
+                   "(deploy/credentials.py) and the key table's access control, default deny")
+    p.add_argument("--deployment", default="default",
+                   help="the deployment whose access control applies (with --users)")
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING"))
     p.set_defaults(func=cmd_router)
 
 
+def secure(users: Path, deployment: str) -> dict[str, Any]:
+    """The router's configuration entries of a secured bus."""
+    credentials.read(users)  # CredentialsError: mode, format, roles
+    return {"transport/auth/usrpwd/dictionary_file": str(users.resolve()),
+            "access_control": acl.access_control(deployment)}
+
+
 def cmd_router(args: argparse.Namespace) -> int:
+    extra = None if args.users is None else secure(args.users, args.deployment)
     logger = log.setup("router", args.log_level)
     stop = StopFlag().install()
     listen = args.listen or [session.DEFAULT_ROUTER]
-    with session.open_session(session.make_config("router", listen=listen)):
-        logger.info("listening on %s", ", ".join(listen))
+    with session.open_session(session.make_config("router", listen=listen, extra=extra)):
+        logger.info("listening on %s%s", ", ".join(listen), "" if extra is None else
+                    f"; secured: users of {args.users}, access control of deployment "
+                    f"{args.deployment}, default deny")
         while not stop.wait(0.2):
             pass
         logger.info("stopping (signal %s)", stop.signal)

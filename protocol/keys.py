@@ -89,7 +89,8 @@ STREAMS: tuple[Stream, ...] = (
            "filtered forces, base frame"),
     Stream("sys/setpoint", msg.JOINT_SETPOINT, "kinematics", ("servo_comm", "recorder"),
            "kinematics rate (1 kHz)", REALTIME_FIFO, "15-joint set-point"),
-    Stream("sys/diag", msg.SOLVER_DIAGNOSTICS, "kinematics", ("recorder", "monitor"),
+    Stream("sys/diag", msg.SOLVER_DIAGNOSTICS, "kinematics", ("recorder", "monitor",
+                                                               "operator"),
            "kinematics rate", BULK, "solver diagnostics"),
     Stream("sys/status", msg.SYSTEM_STATUS, "servo_comm", ("kinematics", "force_acq",
                                                           "recorder", "monitor", "operator"),
@@ -100,7 +101,8 @@ STREAMS: tuple[Stream, ...] = (
     Stream("ops/reply/{role}", msg.OPERATOR_REPLY, ("servo_comm", "force_acq", "kinematics"),
            ("operator", "recorder", "monitor"),
            "on event", CONTROL, "each board's answer to an operator command it handles"),
-    Stream("proc/{role}/alive", None, "*", ("monitor", "servo_comm"), "token", CONTROL,
+    Stream("proc/{role}/alive", None, "*", ("monitor", "servo_comm", "operator"), "token",
+           CONTROL,
            "liveliness token of every process"),
 )
 
@@ -141,6 +143,11 @@ def wildcard(deployment: str, s: Stream) -> str:
     return f"{prefix(deployment)}/{rel}"
 
 
+def key_of_role(s: Stream, role: str) -> bool:
+    """Whether `role` publishes on its own {role} key of `s` (a token, a reply)."""
+    return s.publisher == "*" or (isinstance(s.publisher, tuple) and role in s.publisher)
+
+
 def publications(deployment: str, role: str) -> tuple[str, ...]:
     """Key expressions `role` may publish on (the access-control rules derive from this)."""
     if role not in ROLES:
@@ -149,7 +156,7 @@ def publications(deployment: str, role: str) -> tuple[str, ...]:
     for s in STREAMS:
         if s.publisher == role:
             out.append(wildcard(deployment, s))
-        elif s.publisher == "*" or (isinstance(s.publisher, tuple) and role in s.publisher):
+        elif key_of_role(s, role):
             out.append(key(deployment, s, role=role))  # its own key only
     return tuple(out)
 

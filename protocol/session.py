@@ -14,10 +14,12 @@ import argparse
 import json
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
 import zenoh
 
+from . import credentials
 from .keys import QoS, Stream
 
 MODES = ("peer", "client", "router")
@@ -189,11 +191,20 @@ def add_session_arguments(parser: argparse.ArgumentParser, *, default_mode: str 
                    f"default for a client: {DEFAULT_ROUTER})")
     g.add_argument("--listen", "-l", metavar="ENDPOINT", action="append", default=None,
                    help="endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    g.add_argument("--users", type=Path, metavar="FILE",
+                   help="a secured bus: log in as this process's role with its password "
+                   "from this credentials file (protocol/credentials.py)")
 
 
-def config_from_args(args: argparse.Namespace, **kwargs: Any) -> zenoh.Config:
-    """make_config from add_session_arguments' options (kwargs: make_config's others)."""
+def config_from_args(args: argparse.Namespace, role: str | None = None, **kwargs: Any
+                     ) -> zenoh.Config:
+    """make_config from add_session_arguments' options (kwargs: make_config's others); with
+    --users, logged in as `role`."""
     connect = args.connect
     if connect is None:
         connect = [DEFAULT_ROUTER] if args.mode == "client" else []
+    if getattr(args, "users", None) is not None:
+        if role is None:
+            raise ValueError("--users: this command has no role to log in as")
+        kwargs.update(user=role, password=credentials.password(args.users, role))
     return make_config(args.mode, connect, args.listen or [], **kwargs)

@@ -29,5 +29,5 @@ def cmd_emulator(args: argparse.Namespace) -> int:
     cfg = config.load(args.config, args.overrides)
     logger = log.setup("emulator", args.log_level)
     stop = StopFlag().install()
-    return process.run(cfg, session.config_from_args(args), args.clock == "lockstep", stop,
-                       logger)
+    return process.run(cfg, session.config_from_args(args, "emulator"),
+                       args.clock == "lockstep", stop, logger)

@@ -32,4 +32,4 @@ def cmd_board(args: argparse.Namespace) -> int:
     cfg = config.load(args.config, args.overrides)
     logger = log.setup(args.name, args.log_level)
     stop = StopFlag().install()
-    return BOARDS[args.name](cfg, session.config_from_args(args), stop, logger)
+    return BOARDS[args.name](cfg, session.config_from_args(args, args.name), stop, logger)

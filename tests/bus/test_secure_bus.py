@@ -1,0 +1,138 @@
+"""The secured bus: a real router with usrpwd authentication and the key table's access
+control (protocol/acl.py, default deny), real client sessions, one user per role."""
+
+from __future__ import annotations
+
+import json
+import os
+import stat
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from handarm.deploy.processes import Process
+from handarm.net import free_port, wait_listening
+from handarm.protocol import credentials, session
+
+D = "sec"
+SETTLE_S = 0.5  # declarations reach the router and back
+N = 20
+
+
+@pytest.fixture()
+def bus(tmp_path: Path) -> Iterator[tuple[str, Path]]:
+    users = credentials.ensure(tmp_path / "cfg" / "users")
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    router = Process(["router", "--listen", endpoint, "--users", str(users), "--deployment",
+                      D], tmp_path / "router.log", name="router")
+    try:
+        wait_listening(port, 30.0)
+        yield endpoint, users
+    finally:
+        assert router.stop() == 0, router.log_tail()
+
+
+def connect(endpoint: str, users: Path, role: str, password: str | None = None
+            ) -> zenoh.Config:
+    return session.make_config("client", [endpoint], user=role,
+                               password=password or credentials.password(users, role))
+
+
+class Counter:
+    def __init__(self) -> None:
+        self.n = 0
+        self.lock = threading.Lock()
+
+    def __call__(self, sample: zenoh.Sample) -> None:
+        with self.lock:
+            self.n += 1
+
+
+def test_credentials_are_private_and_complete(tmp_path: Path) -> None:
+    path = credentials.ensure(tmp_path / "a" / "users")
+    assert stat.S_IMODE(path.stat().st_mode) == 0o600
+    assert stat.S_IMODE(path.parent.stat().st_mode) == 0o700
+    users = credentials.read(path)
+    assert len(users) == 8 and len(set(users.values())) == 8
+    assert credentials.ensure(path) == path and credentials.read(path) == users  # kept
+    os.chmod(path, 0o644)
+    with pytest.raises(credentials.CredentialsError, match="readable by others"):
+        credentials.read(path)
+
+
+def test_wrong_password_and_unknown_user_are_refused(bus: tuple[str, Path]) -> None:
+    endpoint, users = bus
+    for role, password in (("kinematics", "wrong"), ("intruder", "x" * 32)):
+        with pytest.raises(session.SessionError), session.open_session(
+                connect(endpoint, users, role, password)):
+            pass
+    with session.open_session(connect(endpoint, users, "kinematics")):
+        pass  # the right one gets in
+
+
+def test_only_the_table_s_publishers_are_heard(bus: tuple[str, Path]) -> None:
+    """servo_comm hears kinematics' set-points, not the monitor's; a controller hears
+    servo_comm's, not kinematics'; the monitor hears the system state but moves nothing."""
+    endpoint, users = bus
+    with session.open_session(connect(endpoint, users, "servo_comm")) as sc, \
+            session.open_session(connect(endpoint, users, "kinematics")) as kin, \
+            session.open_session(connect(endpoint, users, "monitor")) as mon, \
+            session.open_session(connect(endpoint, users, "emulator")) as emu:
+        sys_setpoints, puma_setpoints, states = Counter(), Counter(), Counter()
+        alive: list[str] = []
+        subs = [sc.declare_subscriber(f"handarm/{D}/sys/setpoint", sys_setpoints),
+                emu.declare_subscriber(f"handarm/{D}/ctrl/puma/setpoint", puma_setpoints),
+                mon.declare_subscriber(f"handarm/{D}/sys/state", states),
+                sc.liveliness().declare_subscriber(
+                    f"handarm/{D}/proc/*/alive",
+                    lambda s: alive.append(str(s.key_expr).split("/")[-2])
+                    if s.kind == zenoh.SampleKind.PUT else None)]
+        time.sleep(SETTLE_S)
+        tokens = [kin.liveliness().declare_token(f"handarm/{D}/proc/kinematics/alive"),
+                  mon.liveliness().declare_token(f"handarm/{D}/proc/force_acq/alive")]
+        for who, key in ((kin, "sys/setpoint"), (mon, "sys/setpoint"),
+                         (sc, "ctrl/puma/setpoint"), (kin, "ctrl/puma/setpoint"),
+                         (mon, "ctrl/puma/setpoint"), (sc, "sys/state")):
+            for _ in range(N):
+                who.put(f"handarm/{D}/{key}", b"x")
+        time.sleep(SETTLE_S)
+        for t in tokens:
+            t.undeclare()
+        for s in subs:
+            s.undeclare()
+    assert sys_setpoints.n == N  # kinematics' only: the monitor's were not delivered
+    assert puma_setpoints.n == N  # servo_comm's only
+    assert states.n == N  # the monitor may listen
+    assert alive == ["kinematics"]  # a token on another role's key is refused
+
+
+def test_the_whole_system_runs_on_the_secured_bus(tmp_path: Path) -> None:
+    """Every process logs in as its role and does only what the table allows it: the line
+    runs as on the open bus, and the recorder (which may only listen) records it all."""
+    users = tmp_path / "cfg" / "users"
+    proc = subprocess.run([sys.executable, "-m", "handarm.cli", "launch", "--scenario",
+                           "puma-finger-line", "--out", str(tmp_path / "run"), "--json",
+                           "--no-plots", "--secure", "--users", str(users),
+                           "--set", "emulator.watchdog_s=0.1",
+                           "--set", "scenarios.puma_finger_line.duration_s=2.0",
+                           "--set", "scenarios.puma_finger_line.hold_s=0.2"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    s = json.loads(proc.stdout)
+    assert stat.S_IMODE(users.stat().st_mode) == 0o600  # created at first launch
+    assert s["tracking"]["max_error_m"] < 2e-3
+    r = s["recording"]
+    # the access control checks every message in the router: under CI's load a DROP stream
+    # may lose a few (the open bus's test asks for none)
+    assert r["messages"] > 5000 and r["sequence_gaps"] <= 1e-3 * r["messages"]
+    assert {c: v["rejected"] for c, v in s["controllers"].items()} == dict.fromkeys(
+        ("hand_a", "hand_b", "puma"), 0)
+    router_log = (tmp_path / "run" / "logs" / "router.log").read_text()
+    assert "secured" in router_log and "default deny" in router_log
