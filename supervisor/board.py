@@ -14,6 +14,7 @@ The liveliness token `proc/<role>/alive` is declared once the board's subscripti
 from __future__ import annotations
 
 import contextlib
+import gc
 import logging
 import threading
 import traceback
@@ -107,6 +108,10 @@ def serve(role: str, zconfig: zenoh.Config, build: Callable[[zenoh.Session], Boa
     failures: list[str] = []
     with session.open_session(zconfig) as zs:
         board = build(zs)
+        # start-up objects (modules, numba's dispatchers, the warm-up's garbage) never again
+        # scanned by the collector: a full collection of them stalled a loop ~100 ms
+        gc.collect()
+        gc.freeze()
         token = session.declare_token(zs, keys.key(deployment, keys.stream("proc/{role}/alive"),
                                                    role=role))
         threads = [threading.Thread(target=_loop, args=(f"{role}.{i}", c, stop, failures, log),
