@@ -20,6 +20,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "(deploy/credentials.py) and the key table's access control, default deny")
     p.add_argument("--deployment", default="default",
                    help="the deployment whose access control applies (with --users)")
+    p.add_argument("--tls-cert", type=Path, metavar="FILE",
+                   help="TLS listeners (tls/HOST:PORT): the router's certificate (PEM)")
+    p.add_argument("--tls-key", type=Path, metavar="FILE",
+                   help="TLS listeners: the router's private key (PEM)")
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING"))
     p.set_defaults(func=cmd_router)
 
@@ -32,14 +36,16 @@ def secure(users: Path, deployment: str) -> dict[str, Any]:
 
 
 def cmd_router(args: argparse.Namespace) -> int:
-    extra = None if args.users is None else secure(args.users, args.deployment)
+    extra = {**({} if args.users is None else secure(args.users, args.deployment)),
+             **session.tls_options(certificate=args.tls_cert, private_key=args.tls_key)}
     logger = log.setup("router", args.log_level)
     stop = StopFlag().install()
     listen = args.listen or [session.DEFAULT_ROUTER]
     with session.open_session(session.make_config("router", listen=listen, extra=extra)):
-        logger.info("listening on %s%s", ", ".join(listen), "" if extra is None else
+        logger.info("listening on %s%s%s", ", ".join(listen), "" if args.users is None else
                     f"; secured: users of {args.users}, access control of deployment "
-                    f"{args.deployment}, default deny")
+                    f"{args.deployment}, default deny", "" if args.tls_cert is None else
+                    f"; TLS certificate {args.tls_cert}")
         while not stop.wait(0.2):
             pass
         logger.info("stopping (signal %s)", stop.signal)

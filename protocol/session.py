@@ -102,6 +102,23 @@ def make_config(mode: str = "client", connect: Sequence[str] = (),
     return conf
 
 
+def tls_options(*, certificate: Path | None = None, private_key: Path | None = None,
+                root_ca: Path | None = None) -> dict[str, str]:
+    """make_config `extra` entries of TLS (tls/HOST:PORT endpoints): a listener's certificate
+    and private key (PEM), and the CA a connecting session trusts (zenoh's default is Mozilla's
+    roots, which never sign a test CA)."""
+    if (certificate is None) != (private_key is None):
+        raise ValueError("TLS: a listener needs both its certificate and its private key")
+    out = {}
+    for path, name in ((certificate, "listen_certificate"), (private_key, "listen_private_key"),
+                       (root_ca, "root_ca_certificate")):
+        if path is not None:
+            if not path.is_file():
+                raise ValueError(f"TLS {name.replace('_', ' ')}: no file {path}")
+            out[f"transport/link/tls/{name}"] = str(path.resolve())
+    return out
+
+
 @contextmanager
 def open_session(config: zenoh.Config) -> Iterator[zenoh.Session]:
     """Open a session and close it on every exit path (exceptions included).
@@ -194,6 +211,8 @@ def add_session_arguments(parser: argparse.ArgumentParser, *, default_mode: str 
     g.add_argument("--users", type=Path, metavar="FILE",
                    help="a secured bus: log in as this process's role with its password "
                    "from this credentials file (protocol/credentials.py)")
+    g.add_argument("--tls-ca", type=Path, metavar="FILE",
+                   help="TLS endpoints (tls/HOST:PORT): the CA certificate (PEM) to trust")
 
 
 def config_from_args(args: argparse.Namespace, role: str | None = None, **kwargs: Any
@@ -207,4 +226,6 @@ def config_from_args(args: argparse.Namespace, role: str | None = None, **kwargs
         if role is None:
             raise ValueError("--users: this command has no role to log in as")
         kwargs.update(user=role, password=credentials.password(args.users, role))
+    if getattr(args, "tls_ca", None) is not None:
+        kwargs["extra"] = {**kwargs.get("extra", {}), **tls_options(root_ca=args.tls_ca)}
     return make_config(args.mode, connect, args.listen or [], **kwargs)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import stat
 import subprocess
 import sys
@@ -136,3 +137,59 @@ def test_the_whole_system_runs_on_the_secured_bus(tmp_path: Path) -> None:
         ("hand_a", "hand_b", "puma"), 0)
     router_log = (tmp_path / "run" / "logs" / "router.log").read_text()
     assert "secured" in router_log and "default deny" in router_log
+
+
+def _test_certificates(d: Path) -> tuple[Path, Path, Path]:
+    """A throw-away CA and a router certificate for localhost, made with openssl."""
+    if shutil.which("openssl") is None:
+        pytest.skip("no openssl on this machine to make test certificates")
+    d.mkdir()
+
+    def run(*args: str) -> None:
+        subprocess.run(["openssl", *args], cwd=d, check=True, capture_output=True)
+
+    run("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", "ca.key", "-out",
+        "ca.pem", "-days", "1", "-subj", "/CN=handarm test CA")
+    run("req", "-newkey", "rsa:2048", "-nodes", "-keyout", "router.key", "-out", "router.csr",
+        "-subj", "/CN=localhost")
+    (d / "san.cnf").write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\n")
+    run("x509", "-req", "-in", "router.csr", "-CA", "ca.pem", "-CAkey", "ca.key",
+        "-CAcreateserial", "-out", "router.pem", "-days", "1", "-extfile", "san.cnf")
+    return d / "ca.pem", d / "router.pem", d / "router.key"
+
+
+def test_tls_endpoints_with_logins(tmp_path: Path) -> None:
+    """TLS and usrpwd together: the CA's sessions talk; no CA, or plain TCP, gets nothing."""
+    ca, cert, key = _test_certificates(tmp_path / "tls")
+    users = credentials.ensure(tmp_path / "cfg" / "users")
+    port = free_port()
+    endpoint = f"tls/localhost:{port}"
+    router = Process(["router", "--listen", endpoint, "--users", str(users), "--deployment", D,
+                      "--tls-cert", str(cert), "--tls-key", str(key)], tmp_path / "router.log",
+                     name="router")
+    try:
+        wait_listening(port, 30.0)
+        trusted = session.tls_options(root_ca=ca)
+
+        def login(role: str, at: str = endpoint, extra: dict[str, str] = trusted
+                  ) -> zenoh.Config:
+            return session.make_config("client", [at], user=role, extra=extra,
+                                       password=credentials.password(users, role))
+
+        got = Counter()
+        with session.open_session(login("servo_comm")) as sc, \
+                session.open_session(login("kinematics")) as kin:
+            sub = sc.declare_subscriber(f"handarm/{D}/sys/setpoint", got)
+            time.sleep(SETTLE_S)
+            for _ in range(N):
+                kin.put(f"handarm/{D}/sys/setpoint", b"x")
+            time.sleep(SETTLE_S)
+            sub.undeclare()
+        assert got.n == N
+        for refused in (login("kinematics", extra={}),  # zenoh's default roots only
+                        login("kinematics", at=f"tcp/127.0.0.1:{port}")):
+            with pytest.raises(session.SessionError), session.open_session(refused):
+                pass
+    finally:
+        assert router.stop() == 0, router.log_tail()
+    assert "TLS certificate" in (tmp_path / "router.log").read_text()
