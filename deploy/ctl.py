@@ -20,14 +20,15 @@ import argparse
 import json
 import os
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from handarm.kinematics import gains
-from handarm.protocol import credentials, keys, session
+from handarm.protocol import keys, session
 from handarm.supervisor.task import parse
 
-from .operator import Operator
+from .operator import Operator, operator_config
 
 RUNS = Path("runs")
 SETTLE_S = 10.0  # reset: servo_comm retries until every controller is at standstill (5 s)
@@ -49,6 +50,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--users", type=Path, metavar="FILE",
                    help="a secured bus's credentials file (default: the run's); ctl logs "
                    "in as the operator role")
+    p.add_argument("--tls-ca", type=Path, metavar="FILE",
+                   help="TLS links: the CA certificate to trust (default: the run's)")
     p.add_argument("--timeout", type=float, default=5.0, metavar="S",
                    help="how long to wait for an answer (default 5 s)")
     p.add_argument("--json", action="store_true", help="print the outcome as JSON")
@@ -65,11 +68,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_ctl)
 
 
-def find_system(run: Path | None, connect: str | None, deployment: str | None
-                ) -> tuple[str, str, Path | None]:
-    """(router endpoint, deployment, credentials file of a secured bus) to steer."""
+@dataclass(frozen=True)
+class Target:
+    """The system to steer: its router, deployment, and how to get in."""
+
+    endpoint: str
+    deployment: str
+    users: Path | None = None  # a secured bus's credentials file
+    tls_ca: Path | None = None  # TLS links: the CA to trust
+
+
+def find_system(run: Path | None, connect: str | None, deployment: str | None) -> Target:
+    """The system of `--connect`, of `--run DIR`, or the newest running launch."""
     if connect is not None:
-        return connect, deployment or "default", None
+        return Target(connect, deployment or "default")
     if run is not None:
         info = _launch_info(run / "launch.json")
         if info is None:
@@ -83,9 +95,10 @@ def find_system(run: Path | None, connect: str | None, deployment: str | None
                                     "`handarm launch --scenario hold`), or give --run DIR or "
                                     "--connect ENDPOINT")
         info = max(infos, key=lambda t: t[0])[1]
-    users = info.get("users")
-    return (str(info["endpoint"]), deployment or str(info["deployment"]),
-            None if users is None else Path(users))
+    users, tls_ca = info.get("users"), info.get("tls_ca")
+    return Target(str(info["endpoint"]), deployment or str(info["deployment"]),
+                  None if users is None else Path(users), None if tls_ca is None else
+                  Path(tls_ca))
 
 
 def _launch_info(path: Path) -> dict[str, Any] | None:
@@ -112,14 +125,12 @@ def cmd_ctl(args: argparse.Namespace) -> int:
     if not args.timeout > 0:
         raise ValueError(f"--timeout must be > 0, got {args.timeout}")
     argument = _checked_argument(args)
-    endpoint, deployment, users = find_system(args.run, args.connect, args.deployment)
-    users = args.users or users
-    keys.prefix(deployment)  # ValueError for a bad name
-    zconf = session.make_config("client", [endpoint]) if users is None else \
-        session.make_config("client", [endpoint], user="operator",
-                            password=credentials.password(users, "operator"))
+    target = find_system(args.run, args.connect, args.deployment)
+    keys.prefix(target.deployment)  # ValueError for a bad name
+    zconf = operator_config(target.endpoint, args.users or target.users,
+                            args.tls_ca or target.tls_ca)
     with session.open_session(zconf) as zs:
-        op = Operator(zs, deployment, sender=f"operator/ctl-{os.getpid()}")
+        op = Operator(zs, target.deployment, sender=f"operator/ctl-{os.getpid()}")
         try:
             outcome = run_command(op, args.ctl, argument, args.timeout)
         except (CtlError, TimeoutError) as e:

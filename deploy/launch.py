@@ -37,7 +37,7 @@ from handarm.sim.cli import add_config_options
 from handarm.supervisor.task import to_toml
 
 from . import report, scenarios
-from .operator import Operator
+from .operator import Operator, operator_config
 from .processes import Process
 
 BOARDS = ("servo_comm", "force_acq", "kinematics")
@@ -58,6 +58,13 @@ class LaunchError(RuntimeError):
     """The system did not come up, or a process died: the message names it."""
 
 
+@dataclass(frozen=True)
+class TlsFiles:
+    certificate: Path  # the router's (PEM), naming localhost
+    private_key: Path
+    ca: Path  # what every other process trusts
+
+
 @dataclass
 class System:
     """The launched processes and an operator session on their router."""
@@ -66,6 +73,7 @@ class System:
     out: Path
     record: bool = True
     users: Path | None = None  # a secured bus: its credentials file (protocol/credentials.py)
+    tls: TlsFiles | None = None  # TLS links: the router's certificate and key, the CA
     log: logging.Logger = field(default_factory=lambda: logging.getLogger("handarm.launch"))
     processes: dict[str, Process] = field(default_factory=dict)
     exit_codes: dict[str, int] = field(default_factory=dict)
@@ -86,10 +94,14 @@ class System:
     def start(self, deployment: str) -> None:
         """Router, recorder, hardware and boards; returns once each holds its token."""
         port = free_port()
-        self.endpoint = f"tcp/127.0.0.1:{port}"
+        self.endpoint = f"tcp/127.0.0.1:{port}" if self.tls is None else \
+            f"tls/localhost:{port}"  # the name a certificate for this host carries
         secured = [] if self.users is None else ["--users", str(self.users)]
-        connect = ["--connect", self.endpoint, *secured]
-        self._start("router", ["router", "--listen", self.endpoint, *secured,
+        router = [] if self.tls is None else ["--tls-cert", str(self.tls.certificate),
+                                              "--tls-key", str(self.tls.private_key)]
+        connect = ["--connect", self.endpoint, *secured,
+                   *([] if self.tls is None else ["--tls-ca", str(self.tls.ca)])]
+        self._start("router", ["router", "--listen", self.endpoint, *secured, *router,
                                *(["--deployment", deployment] if secured else [])])
         wait_listening(port, START_TIMEOUT_S)
         self.check()
@@ -104,10 +116,8 @@ class System:
 
     def session_config(self) -> Any:
         """The launch's own (operator) session on the router."""
-        if self.users is None:
-            return session.make_config("client", [self.endpoint])
-        return session.make_config("client", [self.endpoint], user="operator",
-                                   password=credentials.password(self.users, "operator"))
+        return operator_config(self.endpoint, self.users,
+                               None if self.tls is None else self.tls.ca)
 
     def check(self) -> None:
         """LaunchError naming the first process that is no longer running."""
@@ -162,6 +172,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--users", type=Path, metavar="FILE", default=credentials.DEFAULT,
                    help=f"the credentials file of --secure (default {credentials.DEFAULT}; "
                    "created with random passwords, mode 0600, if missing)")
+    p.add_argument("--tls", nargs=3, type=Path, metavar=("CERT", "KEY", "CA"),
+                   help="TLS links: the router's certificate and private key (PEM, naming "
+                   "localhost) and the CA every other process trusts")
     add_config_options(p)
     p.set_defaults(func=cmd_launch)
 
@@ -172,7 +185,8 @@ def cmd_launch(args: argparse.Namespace) -> int:
     out = args.out or Path("runs") / f"launch-{args.scenario}-{time.strftime('%Y%m%d-%H%M%S')}"
     summary = launch(args.scenario, args.config, args.overrides, out, args.duration,
                      plots=not args.no_plots, progress=not args.json,
-                     users=args.users if args.secure else None)
+                     users=args.users if args.secure else None,
+                     tls=None if args.tls is None else TlsFiles(*args.tls))
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
@@ -185,19 +199,23 @@ Between = Callable[[System, config.Config], dict[str, Any]]
 
 def launch(scenario: str, config_path: Path | None, overrides: Sequence[str], out: Path,
            duration: float | None = None, *, plots: bool = True, progress: bool = True,
-           between: Between | None = None, users: Path | None = None) -> dict[str, Any]:
+           between: Between | None = None, users: Path | None = None,
+           tls: TlsFiles | None = None) -> dict[str, Any]:
     """Run one scenario on a launched system; the summary (report.summarise + processes).
 
     `between(system, cfg)` runs once every process but the router has stopped (e.g. the
     latency baseline, on the same router); its dict joins the summary. `users`: a secured
     bus (the router's access control, every process logged in as its role) with this
-    credentials file, created if missing."""
+    credentials file, created if missing; `tls`: TLS links."""
     base = config.load(config_path, overrides)
     sc = scenarios.build(scenario, base)
     all_overrides = [*sc.overrides, *overrides]  # the user's --set win over the scenario's
     cfg = config.load(config_path, all_overrides)
     config_args = ([] if config_path is None else ["--config", str(config_path)]) + [
         a for o in all_overrides for a in ("--set", o)]
+    if tls is not None:  # a clear error for a missing file, before anything starts
+        session.tls_options(certificate=tls.certificate, private_key=tls.private_key,
+                            root_ca=tls.ca)
     if (out / "recording.mcap").exists():
         raise ValueError(f"--out {out}: holds a run already (a recording is never "
                          "overwritten): choose another directory")
@@ -207,7 +225,8 @@ def launch(scenario: str, config_path: Path | None, overrides: Sequence[str], ou
         "overrides": all_overrides, "task": to_toml(sc.task)}, indent=2) + "\n",
         encoding="utf-8")
     stop = StopFlag().install()
-    system = System(config_args, out, users=None if users is None else credentials.ensure(users))
+    system = System(config_args, out, users=None if users is None else credentials.ensure(users),
+                    tls=tls)
     line = ProgressLine() if progress else None
     error: str | None = None
     try:
@@ -215,7 +234,8 @@ def launch(scenario: str, config_path: Path | None, overrides: Sequence[str], ou
         info = {**json.loads((out / "launch.json").read_text(encoding="utf-8")),
                 "endpoint": system.endpoint, "deployment": cfg.bus.deployment,
                 "pid": os.getpid(),  # what `handarm ctl` needs (the path, never a password)
-                "users": None if system.users is None else str(system.users)}
+                "users": None if system.users is None else str(system.users),
+                "tls_ca": None if tls is None else str(tls.ca)}
         (out / "launch.json").write_text(json.dumps(info, indent=2) + "\n", encoding="utf-8")
         with session.open_session(system.session_config()) as zs:
             op = Operator(zs, cfg.bus.deployment, sender="operator/launch")

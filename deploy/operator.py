@@ -10,17 +10,28 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import zenoh
 
-from handarm.protocol import keys, session
+from handarm.protocol import credentials, keys, session
 from handarm.protocol import messages as msg
 from handarm.protocol.codec import DecodeStats, Encoder
 
 Message = dict[str, Any]
 HANDLER = {"reset": "servo_comm", "estop": "servo_comm", "task": "kinematics",
            "behaviour": "kinematics", "tare": "force_acq"}  # who answers each command
+
+
+def operator_config(endpoint: str, users: Path | None, tls_ca: Path | None) -> zenoh.Config:
+    """An operator's session (the launch's own, `handarm ctl`): logged in on a secured bus,
+    trusting `tls_ca` on TLS links."""
+    login: dict[str, Any] = {} if users is None else {
+        "user": "operator", "password": credentials.password(users, "operator")}
+    return session.make_config("client", [endpoint], **login,
+                               extra=None if tls_ca is None else session.tls_options(
+                                   root_ca=tls_ca))
 
 
 class Operator:

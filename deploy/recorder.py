@@ -1,18 +1,18 @@
 """`handarm record`: every message on the system's keys into an MCAP file that Foxglove plots.
 
-Reception is a zenoh callback that only queues (key, payload bytes, wall-clock ns): zenoh's
-threads never wait for the writing (only for the GIL, which the writing holds in 5 ms slices).
-The main loop drains the queue: it finds the key's row of the key table, decodes the message
-with the codec and writes its compact JSON on the key's channel (orjson: a tenth of the json
-module's cost on these float arrays; a 1 kHz system sends 12,000 messages/s; message encoding
-json, schema encoding jsonschema: Foxglove does not decode msgpack), with log and publish time
-= receive time and sequence = the header's seq (modulo 2^32: MCAP's field is 32 bits). It
-records what was on the wire: a map the codec refuses is written and counted `invalid`; a
-payload that is not a msgpack map is counted `undecodable` and not written. Per channel and per
-sender it counts sequence gaps, stale/duplicate and new-epoch messages (`codec.SeqTracker`). On
-every exit path it drains what is queued, writes the counts (metadata record
-`recording.METADATA` and the sidecar FILE.mcap.json), finishes the file (summary and indexes)
-and closes the session.
+Reception is a FIFO channel per subscription, filled by zenoh without the GIL; the main loop
+moves what they hold into a queue (key, payload bytes, wall-clock ns of that move: the receive
+time, to the writer's polling) and drains the queue: it finds the key's row of the key table,
+decodes the message with the codec and writes its compact JSON on the key's channel (orjson: a
+tenth of the json module's cost on these float arrays; a 1 kHz system sends 12,000 messages/s;
+message encoding json, schema encoding jsonschema: Foxglove does not decode msgpack), with log
+and publish time = receive time and sequence = the header's seq (modulo 2^32: MCAP's field is
+32 bits). It records what was on the wire: a map the codec refuses is written and counted
+`invalid`; a payload that is not a msgpack map is counted `undecodable` and not written. Per
+channel and per sender it counts sequence gaps, stale/duplicate and new-epoch messages
+(`codec.SeqTracker`). On every exit path it drains what is queued, writes the counts (metadata
+record `recording.METADATA` and the sidecar FILE.mcap.json), finishes the file (summary and
+indexes) and closes the session.
 """
 
 from __future__ import annotations
@@ -49,6 +49,10 @@ ROLE = "recorder"
 # 0.8 ms, 6:1): about 1 % of a core at 12,000 messages/s, for half the file
 COMPRESSION = CompressionType.ZSTD
 BATCH = 4096  # messages written between two looks at the stop flag
+# What a subscription holds for the writer. A channel (not a Python callback): zenoh fills it
+# without the GIL, so a writer busy with a batch never back-pressures the router, which then
+# dropped DROP-stream messages on their way to the recorder (4 set-points of 3528 in a run).
+CHANNEL = 1 << 17
 _U32 = 0xFFFFFFFF
 _json = json.JSONEncoder(separators=(",", ":"), allow_nan=False, check_circular=False).encode
 
@@ -125,9 +129,14 @@ class Recorder:
         return [(k, by_expr[k]) for k in keys.subscriptions(self.deployment, ROLE)
                 if by_expr[k].schema is not None]  # tokens carry no messages
 
-    def on_sample(self, sample: zenoh.Sample) -> None:
-        """The subscribers' callback (zenoh's threads): queue, nothing else."""
-        self.queue.append((str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
+    def pull(self, subs: list[zenoh.Subscriber[Any]]) -> int:
+        """Move what the subscriptions' channels hold into the queue; returns how many."""
+        n, now, q = 0, time.time_ns(), self.queue
+        for sub in subs:
+            while (sample := sub.try_recv()) is not None:
+                q.append((str(sample.key_expr), sample.payload.to_bytes(), now))
+                n += 1
+        return n
 
     def drain(self) -> int:
         """Write up to BATCH queued messages; returns how many."""
@@ -255,7 +264,8 @@ def run(deployment: str, zconfig: zenoh.Config, out: Path, stop: StopFlag,
         t0 = time.monotonic()
         subs: list[zenoh.Subscriber[Any]] = []
         try:
-            subs = [zs.declare_subscriber(k, rec.on_sample) for k, _ in rec.key_expressions()]
+            subs = [zs.declare_subscriber(k, zenoh.handlers.FifoChannel(CHANNEL))
+                    for k, _ in rec.key_expressions()]
             # Declared after the subscriptions: whoever waits for it knows recording has begun.
             # Held until the session closes, after the file is complete: its end means that too.
             _alive = session.declare_token(
@@ -263,10 +273,11 @@ def run(deployment: str, zconfig: zenoh.Config, out: Path, stop: StopFlag,
             logger.info("recording %d key expressions of deployment %s into %s", len(subs),
                         deployment, out)
             while not stop.is_set():
-                if not rec.drain():
+                if not rec.pull(subs) + rec.drain():
                     stop.wait(0.005)
         finally:
             try:
+                rec.pull(subs)
                 for sub in subs:
                     sub.undeclare()
                 if rec.queue:

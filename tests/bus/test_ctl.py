@@ -23,7 +23,10 @@ from handarm.kinematics import models
 from handarm.supervisor.task import Task, to_toml
 
 HANDARM = [sys.executable, "-m", "handarm.cli"]
-CI = ["--set", "emulator.watchdog_s=0.1"]  # see test_launch.py
+# The watchdog's upper bound: each `handarm ctl` is a Python process starting beside the loop,
+# and on CI's shared cores that start has stalled a board past 100 ms (see the stop notes);
+# this test is about steering, the watchdog's own behaviour is the fault suite's.
+CI = ["--set", "emulator.watchdog_s=0.2"]
 TIMEOUT_S = 300
 ARM, FINGER = slice(0, 6), slice(6, 9)
 STILL = 1e-9  # rad/s: a joint the projector blocks does not move at all

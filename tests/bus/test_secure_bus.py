@@ -56,6 +56,25 @@ class Counter:
             self.n += 1
 
 
+def _test_certificates(d: Path) -> tuple[Path, Path, Path]:
+    """A throw-away CA and a router certificate for localhost, made with openssl."""
+    if shutil.which("openssl") is None:
+        pytest.skip("no openssl on this machine to make test certificates")
+    d.mkdir()
+
+    def run(*args: str) -> None:
+        subprocess.run(["openssl", *args], cwd=d, check=True, capture_output=True)
+
+    run("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", "ca.key", "-out",
+        "ca.pem", "-days", "1", "-subj", "/CN=handarm test CA")
+    run("req", "-newkey", "rsa:2048", "-nodes", "-keyout", "router.key", "-out", "router.csr",
+        "-subj", "/CN=localhost")
+    (d / "san.cnf").write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\n")
+    run("x509", "-req", "-in", "router.csr", "-CA", "ca.pem", "-CAkey", "ca.key",
+        "-CAcreateserial", "-out", "router.pem", "-days", "1", "-extfile", "san.cnf")
+    return d / "ca.pem", d / "router.pem", d / "router.key"
+
+
 def test_credentials_are_private_and_complete(tmp_path: Path) -> None:
     path = credentials.ensure(tmp_path / "a" / "users")
     assert stat.S_IMODE(path.stat().st_mode) == 0o600
@@ -115,12 +134,14 @@ def test_only_the_table_s_publishers_are_heard(bus: tuple[str, Path]) -> None:
 
 
 def test_the_whole_system_runs_on_the_secured_bus(tmp_path: Path) -> None:
-    """Every process logs in as its role and does only what the table allows it: the line
-    runs as on the open bus, and the recorder (which may only listen) records it all."""
+    """Every process logs in as its role over TLS and does only what the table allows it:
+    the line runs as on the open bus, and the recorder (which may only listen) records it."""
     users = tmp_path / "cfg" / "users"
+    ca, cert, key = _test_certificates(tmp_path / "tls")
     proc = subprocess.run([sys.executable, "-m", "handarm.cli", "launch", "--scenario",
                            "puma-finger-line", "--out", str(tmp_path / "run"), "--json",
                            "--no-plots", "--secure", "--users", str(users),
+                           "--tls", str(cert), str(key), str(ca),
                            "--set", "emulator.watchdog_s=0.1",
                            "--set", "scenarios.puma_finger_line.duration_s=2.0",
                            "--set", "scenarios.puma_finger_line.hold_s=0.2"],
@@ -136,26 +157,8 @@ def test_the_whole_system_runs_on_the_secured_bus(tmp_path: Path) -> None:
     assert {c: v["rejected"] for c, v in s["controllers"].items()} == dict.fromkeys(
         ("hand_a", "hand_b", "puma"), 0)
     router_log = (tmp_path / "run" / "logs" / "router.log").read_text()
-    assert "secured" in router_log and "default deny" in router_log
-
-
-def _test_certificates(d: Path) -> tuple[Path, Path, Path]:
-    """A throw-away CA and a router certificate for localhost, made with openssl."""
-    if shutil.which("openssl") is None:
-        pytest.skip("no openssl on this machine to make test certificates")
-    d.mkdir()
-
-    def run(*args: str) -> None:
-        subprocess.run(["openssl", *args], cwd=d, check=True, capture_output=True)
-
-    run("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", "ca.key", "-out",
-        "ca.pem", "-days", "1", "-subj", "/CN=handarm test CA")
-    run("req", "-newkey", "rsa:2048", "-nodes", "-keyout", "router.key", "-out", "router.csr",
-        "-subj", "/CN=localhost")
-    (d / "san.cnf").write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\n")
-    run("x509", "-req", "-in", "router.csr", "-CA", "ca.pem", "-CAkey", "ca.key",
-        "-CAcreateserial", "-out", "router.pem", "-days", "1", "-extfile", "san.cnf")
-    return d / "ca.pem", d / "router.pem", d / "router.key"
+    assert "default deny" in router_log and "TLS certificate" in router_log
+    assert "listening on tls/localhost:" in router_log
 
 
 def test_tls_endpoints_with_logins(tmp_path: Path) -> None:

@@ -41,9 +41,9 @@ def test_ctl_finds_no_running_system(tmp_path: Path, monkeypatch: pytest.MonkeyP
     monkeypatch.chdir(tmp_path)
     with pytest.raises(FileNotFoundError, match="no running system"):
         ctl.find_system(None, None, None)
-    assert ctl.find_system(run, None, None) == ("tcp/127.0.0.1:1", "d", None)
-    assert ctl.find_system(None, "tcp/127.0.0.1:2", None) == ("tcp/127.0.0.1:2", "default",
-                                                              None)
+    assert ctl.find_system(run, None, None) == ctl.Target("tcp/127.0.0.1:1", "d")
+    assert ctl.find_system(None, "tcp/127.0.0.1:2", None) == ctl.Target("tcp/127.0.0.1:2",
+                                                                         "default")
 
 
 def test_bench_latency_checks_its_arguments(capsys: pytest.CaptureFixture[str]) -> None:
