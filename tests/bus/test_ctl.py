@@ -7,6 +7,8 @@ slow enough that the finger alone moves for ~5 s), `ctl behaviour arm-only`, `ct
 
 from __future__ import annotations
 
+import contextlib
+import io
 import itertools
 import json
 import signal
@@ -18,26 +20,34 @@ from typing import Any
 
 import numpy as np
 
+from handarm.cli import main
 from handarm.deploy import recording
 from handarm.kinematics import models
 from handarm.supervisor.task import Task, to_toml
 
 HANDARM = [sys.executable, "-m", "handarm.cli"]
-# The watchdog's upper bound: each `handarm ctl` is a Python process starting beside the loop,
-# and on CI's shared cores that start has stalled a board past 100 ms (see the stop notes);
-# this test is about steering, the watchdog's own behaviour is the fault suite's.
-CI = ["--set", "emulator.watchdog_s=0.2"]
+CI = ["--set", "emulator.watchdog_s=0.1"]  # see test_launch.py
 TIMEOUT_S = 300
 ARM, FINGER = slice(0, 6), slice(6, 9)
 STILL = 1e-9  # rad/s: a joint the projector blocks does not move at all
 DT = 1e-3  # the kinematics period (1 kHz)
 
 
+def run_ctl(run: Path, *args: str) -> tuple[int, dict[str, Any]]:
+    """`handarm ctl --run RUN --json ARGS`, the command's own entry point, in this process.
+    Not as a new process: a Python interpreter starting beside the loop on CI's two shared
+    cores has stalled the boards past the watchdog (100-200 ms; the stop notes), which is a
+    finding for the fault suite, not what this test is about."""
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        code = main(["ctl", "--run", str(run), "--json", *args])
+    text = out.getvalue()
+    return code, json.loads(text) if text.strip() else {}
+
+
 def ctl(run: Path, *args: str) -> dict[str, Any]:
-    proc = subprocess.run([*HANDARM, "ctl", "--run", str(run), "--json", *args],
-                          capture_output=True, text=True, timeout=60)
-    out = json.loads(proc.stdout) if proc.stdout.strip() else {}
-    assert proc.returncode == 0 and out.get("ok"), (args, proc.stdout, proc.stderr[-2000:])
+    code, out = run_ctl(run, *args)
+    assert code == 0 and out.get("ok"), (args, out)
     return out
 
 
@@ -48,19 +58,19 @@ def wait_running(run: Path, proc: subprocess.Popen[str]) -> None:
         assert proc.poll() is None and time.monotonic() < end, "the launch did not start"
         time.sleep(0.2)
     while True:
-        status = subprocess.run([*HANDARM, "ctl", "--run", str(run), "--json", "status"],
-                                capture_output=True, text=True, timeout=60)
-        mode = json.loads(status.stdout).get("mode") if status.returncode == 0 else None
+        code, status = run_ctl(run, "status")
+        mode = status.get("mode") if code == 0 else None
         if mode == "RUNNING":
             return
-        assert mode != "SAFE_HOLD", status.stdout
+        assert mode != "SAFE_HOLD", status
         assert proc.poll() is None and time.monotonic() < end, "the system is not RUNNING"
         time.sleep(0.5)
 
 
-def read_back(path: Path) -> tuple[dict[int, Any], dict[int, Any], dict[int, Any]]:
-    """{tick: sys/state}, {tick: sys/setpoint}, {tick: sys/diag} of the recording."""
-    states, setpoints, diags = {}, {}, {}
+def read_back(path: Path) -> tuple[dict[int, Any], dict[int, Any], dict[int, Any],
+                                   dict[int, Any]]:
+    """{tick: message} of sys/state, sys/setpoint, sys/diag and truth in the recording."""
+    states, setpoints, diags, truth = {}, {}, {}, {}
     for topic, _, m in recording.messages(path):
         if topic.endswith("/sys/state"):
             states[m["tick"]] = m
@@ -68,7 +78,9 @@ def read_back(path: Path) -> tuple[dict[int, Any], dict[int, Any], dict[int, Any
             setpoints[m["tick"]] = m
         elif topic.endswith("/sys/diag"):
             diags[m["tick"]] = m
-    return states, setpoints, diags
+        elif topic.endswith("/truth"):
+            truth[m["tick"]] = m
+    return states, setpoints, diags, truth
 
 
 def test_ctl_changes_behaviour_estop_holds_reset_resumes_without_a_jump(tmp_path: Path
@@ -108,7 +120,7 @@ def test_ctl_changes_behaviour_estop_holds_reset_resumes_without_a_jump(tmp_path
     summary = json.loads(stdout)
     assert set(summary["processes"].values()) == {0}
     assert summary["recording"]["sequence_gaps"] == 0
-    states, setpoints, diags = read_back(run / "recording.mcap")
+    states, setpoints, diags, truth = read_back(run / "recording.mcap")
     ticks = np.array(sorted(states))
     mode = {t: states[t]["mode"] for t in ticks}
     # the estop's safe hold (the run ends in another one: the launch stops kinematics first)
@@ -132,8 +144,10 @@ def test_ctl_changes_behaviour_estop_holds_reset_resumes_without_a_jump(tmp_path
     # estop: no set-point while held; the joints come to rest and stay there
     assert not [t for t in setpoints if hold_start <= t <= hold_end]
     assert hold_end - hold_start > 500
-    rest = np.array([states[t]["q"] for t in ticks if hold_start + 300 <= t <= hold_end])
-    assert np.abs(rest - rest[0]).max() < 1e-3  # rad: encoder noise and quantisation only
+    # (the true joint positions: an encoder count is up to 1.2 mrad, and may flicker), until
+    # the reset (the controllers are READY a supervision period before the system says so)
+    rest = np.array([truth[t]["q"] for t in truth if hold_start + 300 <= t <= hold_end - 50])
+    assert len(rest) > 100 and np.abs(rest - rest[0]).max() < 1e-3  # rad
 
     # reset: the first set-point is the held position, then no jump and no lurch
     after = sorted(t for t in setpoints if t > hold_end)
