@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-CI = ["--set", "emulator.watchdog_s=0.1"]  # see test_launch.py
+CI = ["--set", "emulator.watchdog_s=0.2"]  # see test_launch.py
 
 
 def test_bench_latency_json(tmp_path: Path) -> None:

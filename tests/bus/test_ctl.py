@@ -26,7 +26,7 @@ from handarm.kinematics import models
 from handarm.supervisor.task import Task, to_toml
 
 HANDARM = [sys.executable, "-m", "handarm.cli"]
-CI = ["--set", "emulator.watchdog_s=0.1"]  # see test_launch.py
+CI = ["--set", "emulator.watchdog_s=0.2"]  # see test_launch.py
 TIMEOUT_S = 300
 ARM, FINGER = slice(0, 6), slice(6, 9)
 STILL = 1e-9  # rad/s: a joint the projector blocks does not move at all

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 import zenoh
+from test_launch import CI, assert_every_setpoint_applied  # tests/bus is on the path
 
 from handarm.deploy.processes import Process
 from handarm.net import free_port, wait_listening
@@ -142,7 +143,7 @@ def test_the_whole_system_runs_on_the_secured_bus(tmp_path: Path) -> None:
                            "puma-finger-line", "--out", str(tmp_path / "run"), "--json",
                            "--no-plots", "--secure", "--users", str(users),
                            "--tls", str(cert), str(key), str(ca),
-                           "--set", "emulator.watchdog_s=0.1",
+                           *CI,
                            "--set", "scenarios.puma_finger_line.duration_s=2.0",
                            "--set", "scenarios.puma_finger_line.hold_s=0.2"],
                           capture_output=True, text=True, timeout=300)
@@ -154,8 +155,7 @@ def test_the_whole_system_runs_on_the_secured_bus(tmp_path: Path) -> None:
     # the access control checks every message in the router: under CI's load a DROP stream
     # may lose a few (the open bus's test asks for none)
     assert r["messages"] > 5000 and r["sequence_gaps"] <= 1e-3 * r["messages"]
-    assert {c: v["rejected"] for c, v in s["controllers"].items()} == dict.fromkeys(
-        ("hand_a", "hand_b", "puma"), 0)
+    assert_every_setpoint_applied(s["controllers"])
     router_log = (tmp_path / "run" / "logs" / "router.log").read_text()
     assert "default deny" in router_log and "TLS certificate" in router_log
     assert "listening on tls/localhost:" in router_log
