@@ -1,6 +1,6 @@
 """`handarm record`: every message on the system's keys into an MCAP file that Foxglove plots.
 
-Reception is a FIFO channel per subscription, filled by zenoh without the GIL; the main loop
+Reception is a FIFO channel per subscription (no Python callback on zenoh's side); the main loop
 moves what they hold into a queue (key, payload bytes, wall-clock ns of that move: the receive
 time, to the writer's polling) and drains the queue: it finds the key's row of the key table,
 decodes the message with the codec and writes its compact JSON on the key's channel (orjson: a
@@ -49,9 +49,9 @@ ROLE = "recorder"
 # 0.8 ms, 6:1): about 1 % of a core at 12,000 messages/s, for half the file
 COMPRESSION = CompressionType.ZSTD
 BATCH = 4096  # messages written between two looks at the stop flag
-# What a subscription holds for the writer. A channel (not a Python callback): zenoh fills it
-# without the GIL, so a writer busy with a batch never back-pressures the router, which then
-# dropped DROP-stream messages on their way to the recorder (4 set-points of 3528 in a run).
+# What a subscription holds for the writer: a channel, not a Python callback (less Python on
+# zenoh's receive path). Under saturated cores the router still drops a few DROP-stream
+# messages on their way here (2-4 set-points of ~3,500 that the controllers all received).
 CHANNEL = 1 << 17
 _U32 = 0xFFFFFFFF
 _json = json.JSONEncoder(separators=(",", ":"), allow_nan=False, check_circular=False).encode
