@@ -222,10 +222,10 @@ def config_from_args(args: argparse.Namespace, role: str | None = None, **kwargs
     connect = args.connect
     if connect is None:
         connect = [DEFAULT_ROUTER] if args.mode == "client" else []
-    if getattr(args, "users", None) is not None:
+    if args.users is not None:
         if role is None:
             raise ValueError("--users: this command has no role to log in as")
         kwargs.update(user=role, password=credentials.password(args.users, role))
-    if getattr(args, "tls_ca", None) is not None:
+    if args.tls_ca is not None:
         kwargs["extra"] = {**kwargs.get("extra", {}), **tls_options(root_ca=args.tls_ca)}
     return make_config(args.mode, connect, args.listen or [], **kwargs)
