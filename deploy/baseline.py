@@ -2,7 +2,8 @@
 
 Three relay processes mirror the real ones through the same router, on the same stream keys
 (hence the same QoS) under deployment `baseline`: `hardware` (the emulator: a real-time tick
-loop publishing the three ctrl/<c>/state, a receiving thread on ctrl/*/setpoint), `servo_comm`
+loop publishing the three ctrl/<c>/state every k-th tick, the set-point period, a receiving
+thread on ctrl/*/setpoint), `servo_comm`
 (ctrl/*/state -> sys/state once a tick's three states are in; sys/setpoint -> the three
 ctrl/<c>/setpoint) and `kinematics` (sys/state -> sys/setpoint every k-th tick). Each is a
 supervisor Board (`board.serve`: blocking `recv()` on its own threads, a liveliness token,
@@ -164,14 +165,15 @@ class Record:
 
 
 class HardwareRelay:
-    """The emulator's part: the three states every tick, the set-points on their own thread."""
+    """The emulator's part: the three states every k-th tick (once per set-point period, at
+    the kinematics rate), the set-points on their own thread."""
 
     role = MIRRORS["hardware"]
 
-    def __init__(self, zs: zenoh.Session, period_ns: int, record: Record,
+    def __init__(self, zs: zenoh.Session, period_ns: int, every: int, record: Record,
                  stop: StopFlag) -> None:
         self.inputs = board.Inputs()
-        self.period_ns, self.record, self.stop = period_ns, record, stop
+        self.period_ns, self.every, self.record, self.stop = period_ns, every, record, stop
         self.out = [_Out(zs, "ctrl/{controller}/state", c) for c in msg.CONTROLLERS]
         self.sub = self.inputs.subscribe(zs, DEPLOYMENT, "ctrl/{controller}/setpoint")
         self.puma = keys.key(DEPLOYMENT, keys.stream("ctrl/{controller}/setpoint"), "puma")
@@ -188,6 +190,8 @@ class HardwareRelay:
 
     def publish(self) -> None:
         self.tick += 1
+        if self.tick % self.every:
+            return
         now = time.monotonic_ns()
         for out in self.out:
             out.put(self.tick, now, 0, 0, 0)
@@ -320,7 +324,7 @@ def cmd_relay(args: argparse.Namespace) -> int:
                            stop, logger)
     record = Record()
     code = board.serve(role, zconfig, lambda zs: HardwareRelay(
-        zs, round(args.tick_s * 1e9), record, stop), RELAY_CONFIG, stop, logger)
+        zs, round(args.tick_s * 1e9), every, record, stop), RELAY_CONFIG, stop, logger)
     logger.info("%d samples, %d overruns -> %s", record.save(args.out), record.overruns,
                 args.out)
     return code

@@ -56,7 +56,7 @@ from handarm.supervisor.task import Task, to_toml
 
 from . import netns, recording
 from .injector import Injector
-from .launch import LaunchError, System, compile_kernels, timing_overrides
+from .launch import LaunchError, System, check_timing, compile_kernels, timing_overrides
 from .operator import Operator, client_config
 
 OVERRIDES = ("emulator.held_object=false", "faults.enabled=true")
@@ -254,7 +254,12 @@ def burst_below(run: FaultRun) -> None:
 
 
 def burst_at(run: FaultRun) -> None:
-    n = run.watchdog_ticks // run.period_ticks
+    """The shortest burst whose silence passes the watchdog on a loaded machine: n lost
+    set-points leave n + 1 periods without one, less the jitter of the one before. At n =
+    watchdog / period that is the watchdog plus one period, and one set-point a period late
+    before the burst left exactly the watchdog (100 ticks of CI's 100): no trip. One more
+    lost keeps a period's margin."""
+    n = run.watchdog_ticks // run.period_ticks + 1
     _inject(run, "burst at the threshold", _drop(SETPOINTS, controller="puma", count=n),
             held=True, settle_s=0.5, **_watchdog(run))
 
@@ -766,7 +771,13 @@ def _reference(mark: Mark, w: Window, hold: Event,
                   if m["t_ns"] <= hold["t_ns"]]
         last = next((b for a, b in zip(states[-2::-1], states[::-1], strict=False)
                      if b["setpoint_seq"] != a["setpoint_seq"]), None)
-        return last, hold
+        # the states come once per set-point period: the tick counts are the controller's own
+        # (its status at the trip: the tick it applied the last set-point at, the trip's)
+        trip = next((m for m in w.statuses[c] if m["t_ns"] >= hold["t_ns"] and
+                     m["fault_tick"] > 0), None)
+        if last is None or trip is None:
+            return last, hold
+        return ({**last, "tick": trip["setpoint_tick"]}, {**hold, "tick": trip["fault_tick"]})
     after = [m for m in w.sensors if m["t_ns"] >= mark.inject_ns]
     if mark.reference == "spike":
         reflex = cfg.supervisor.force_acq.reflex_N
@@ -798,21 +809,23 @@ def _hold_checks(w: Window, hold: dict[str, Any], cfg: config.Config) -> list[st
         ticks = np.array([m["tick"] for m in braking])
         if len(qc) < 3:
             continue
-        v = np.diff(qc, axis=0) / tick_s
+        # the states come once per set-point period (and at a mode change): the mean
+        # velocities of two equal intervals of k ticks differ by at most limit * k ticks
+        span = np.diff(ticks)[:, None] * tick_s
+        v = np.diff(qc, axis=0) / span
         stopped = np.flatnonzero(np.all(np.abs(v) < 1e-9, axis=1))
         end = int(stopped[0]) if stopped.size else len(v)
         if end < 2:
             continue  # it was not moving
-        ok = np.diff(ticks)[:end] == 1
+        same = span[1:end, 0] == span[:end - 1, 0]
         dv = np.abs(v[1:end]) - np.abs(v[:end - 1])
         # a command that reaches its joint limit stops there: the limit comes first (a long
         # watchdog's extrapolation can leave too little room to brake within the limit)
         qlim = p.controller_config(c).qlim
         at_limit = (qc[2:end + 1] <= qlim[0]) | (qc[2:end + 1] >= qlim[1])
-        decel = -np.where(at_limit, 0.0, dv)[ok[1:] & ok[:-1]]
-        if decel.size and np.max(decel) > limit * tick_s * 1.01 + 1e-9:
-            problems.append(f"{c} braked at {np.max(decel) / tick_s:.2f} rad/s^2 "
-                            f"(limit {limit:g})")
+        decel = (-np.where(at_limit, 0.0, dv) / span[1:end])[same]
+        if decel.size and np.max(decel) > limit * 1.01 + 1e-9 / tick_s:
+            problems.append(f"{c} braked at {np.max(decel):.2f} rad/s^2 (limit {limit:g})")
     stills = [next((m["t_ns"] for m in statuses if m["t_ns"] >= hold["t_ns"] and
                     m["standstill"]), None) for statuses in w.statuses.values()]
     if not stills or None in stills:
@@ -978,6 +991,7 @@ def run_faults(names: list[str], config_path: Path | None, overrides: list[str],
     base = config.load(config_path, overrides)
     all_overrides = [*OVERRIDES, *timing_overrides(base), *overrides]
     cfg = config.load(config_path, all_overrides)
+    check_timing(cfg)
     config_args = ([] if config_path is None else ["--config", str(config_path)]) + [
         a for o in all_overrides for a in ("--set", o)]
     if (out / "recording.mcap").exists():

@@ -300,6 +300,7 @@ def launch(scenario: str, config_path: Path | None, overrides: Sequence[str], ou
     all_overrides = [*sc.overrides, *timing_overrides(base),
                      *(["faults.enabled=true"] if faults else []), *overrides]
     cfg = config.load(config_path, all_overrides)
+    check_timing(cfg)
     config_args = ([] if config_path is None else ["--config", str(config_path)]) + [
         a for o in all_overrides for a in ("--set", o)]
     if tls is not None:  # a clear error for a missing file, before anything starts
@@ -398,6 +399,18 @@ def timing_overrides(cfg: config.Config) -> list[str]:
         return []
     watchdog = min(max(cfg.emulator.watchdog_s, 4 * period), 0.2)
     return [f"emulator.setpoint_period_s={period!r}", f"emulator.watchdog_s={watchdog!r}"]
+
+
+def check_timing(cfg: config.Config) -> None:
+    """ValueError for a set-point period longer than the kinematics period: the controllers
+    report once per set-point period, and their states pace the kinematics board (it would
+    run slower than its rate, its solver's step too short)."""
+    period = 1.0 / cfg.supervisor.kinematics.rate_hz
+    if cfg.emulator.setpoint_period_s > period * (1 + 1e-9):
+        raise ValueError(f"emulator.setpoint_period_s = {cfg.emulator.setpoint_period_s:g} s is "
+                         f"longer than the kinematics period {period:g} s (supervisor."
+                         "kinematics.rate_hz): the controllers' states pace the kinematics; "
+                         "lower the rate to match")
 
 
 def _run_task(system: System, op: Operator, sc: scenarios.BusScenario,

@@ -74,9 +74,10 @@ class Stream:
 HW_READERS = ("servo_comm", "recorder")
 HARDWARE_ROLES = ("emulator", "servo_comm", "force_acq", "kinematics")
 STREAMS: tuple[Stream, ...] = (
-    Stream("ctrl/{controller}/state", msg.CONTROLLER_STATE, "emulator", HW_READERS, "1 kHz",
-           REALTIME_RELIABLE, "joint state, every servo tick (measurements are never dropped: "
-           "a full queue delays the tick, counted as an overrun)"),
+    Stream("ctrl/{controller}/state", msg.CONTROLLER_STATE, "emulator", HW_READERS,
+           "set-point period (1 ms; 4 ms at the 250 Hz kinematics rate), and on a mode change",
+           REALTIME_RELIABLE, "joint state, once per set-point period (measurements are never "
+           "dropped: a full queue delays the tick, counted as an overrun)"),
     Stream("ctrl/{controller}/setpoint", msg.SETPOINT, "servo_comm", ("emulator", "recorder"),
            "set-point period (1 ms; 28 ms like the original)", REALTIME_FIFO,
            "joint set-points with velocity feed-forward"),

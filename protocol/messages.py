@@ -25,7 +25,8 @@ OPERATOR_COMMANDS = ("reset", "estop", "task", "behaviour", "tare")
 
 BIG = 1e6  # generous bound on any physical value: a sanity range, not a limit
 
-CONTROLLER_STATE = Schema("ControllerState", 1, "A controller's joint state, every servo tick.", (
+CONTROLLER_STATE = Schema("ControllerState", 1, "A controller's joint state, once per set-point "
+                          "period.", (
     Field("controller", "str", choices=CONTROLLERS),
     Field("tick", "int", doc="servo ticks since the controller started", lo=0, hi=2**62),
     Field("mode", "str", doc="state machine (SPEC.md)", choices=MODES),

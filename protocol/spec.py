@@ -249,9 +249,11 @@ The only way out of `SAFE_HOLD`, and the same bumpless start as after `INIT`:
 PUBLISHING = """\
 ## What the emulator publishes, and when
 
-- `ctrl/<c>/state` (ControllerState): at every servo tick (1 kHz): measured position and
-  velocity, the interpolated command, the torque, and the last applied set-point's seq,
-  origin_ns and reception time.
+- `ctrl/<c>/state` (ControllerState): once per set-point period (every servo tick at the
+  default 1 ms; every 4th at the 250 Hz kinematics rate: the controller's exchange with the
+  host), and at once when the controller's mode changes: measured position and velocity,
+  the interpolated command, the torque, and the last applied set-point's seq, origin_ns and
+  reception time.
 - `ctrl/<c>/status` (ControllerStatus): at 10 Hz and at once on every mode change (and when
   standstill is reached): the mode, fault, standstill, `hold_q`, the watchdog and set-point
   periods and every counter.
@@ -302,9 +304,10 @@ LOCKSTEP = """\
 
 With `--clock lockstep` the emulator does not follow wall time: it advances exactly to the tick
 given on `clock/tick` (Tick: an absolute tick count, so a duplicate or an old tick is harmless
-and does nothing), running every servo tick up to it and publishing the states of that tick (a
-ControllerState per controller, with `tick` = the requested tick, and the sensor sample). Every
-period (set-point period, watchdog) then counts in ticks, not wall time. A lockstep client:
+and does nothing), running every servo tick up to it and publishing the states of that
+tick, whatever the set-point period (a ControllerState per controller, with `tick` = the
+requested tick, and the sensor sample). Every period (set-point period, watchdog) then
+counts in ticks, not wall time. A lockstep client:
 publish `Tick{tick: n}`, wait for the states of tick n from every controller, send its
 set-points, then publish `Tick{tick: n + 1}`. In lockstep the emulator publishes everything
 with congestion control BLOCK (nothing it sends is dropped: a client waiting for the states of

@@ -4,9 +4,16 @@ read:   drain commands and set-points (untrusted bytes: decoded and validated, r
         counted; in real time a thread takes each set-point as it arrives, stamps it and
         queues it for the next tick), and in lockstep wait for the clock's tick;
 update: `Hardware.tick` (controllers, PD laws, plant, world, sensors);
-write:  each controller's state (every tick), status (10 Hz and on change), the sensor sample
-        (at the sensor rate), the ground truth (every tick), the heartbeat (heartbeat_hz);
-        a frozen controller (an injected fault) publishes nothing.
+write:  each controller's state (once per set-point period, and at once when its mode
+        changes), status (10 Hz and on change), the sensor sample (at the sensor rate), the
+        ground truth (every tick), the heartbeat (heartbeat_hz); a frozen controller (an
+        injected fault) publishes nothing.
+
+A controller exchanges one state and one set-point with the host per set-point period
+(`setpoint_period_s`; 28 ms is the LSI-11 period of the Unimation controllers); its joint
+processors servo at every tick in between. At the 250 Hz kinematics rate, a state every tick
+sent three of four states that no board used, and their transport and decoding took CPU the
+loop needed (false watchdog trips on two cores).
 
 Fault commands (`fault/emulator`) are taken every FAULT_POLL_TICKS ticks: message faults go to
 the interposer (installed only with fault injection enabled), sensor and controller faults to
@@ -92,6 +99,10 @@ class Emulator:
         self.inbox: collections.deque[tuple[str, dict[str, Any] | None, int]] = \
             collections.deque()
         self.status_every = max(1, round(1.0 / (cfg.emulator.status_hz * cfg.emulator.tick_s)))
+        # the states go out once per set-point period (the exchange with the host), and at
+        # once when a controller's mode changes
+        self.state_every = max(1, round(cfg.emulator.setpoint_period_s / cfg.emulator.tick_s))
+        self.sent_mode = dict.fromkeys(JOINTS, "")
         self.bus = self._declare()
         d = cfg.bus.deployment
         self.heartbeat = Heartbeat(zsession, d, ROLE, cfg.bus.heartbeat_hz)
@@ -200,20 +211,23 @@ class Emulator:
 
     # ---------------------------------------------------------------- write
 
-    def _write(self, r: TickResult) -> None:
+    def _write(self, r: TickResult, report: bool) -> None:
         hw, b = self.hw, self.bus
         now = time.monotonic_ns()
         self.heartbeat.beat(now * 1e-9)
+        exchange = report or hw.tick_count % self.state_every == 0
         for c, ctrl in hw.controllers.items():
             if hw.frozen(c):
                 continue  # its processor hangs: nothing from it (its status change waits)
             idx = JOINTS[c]
-            b.state[c].put(b.enc_state[c].encode({
-                "controller": c, "tick": hw.tick_count, "mode": ctrl.mode,
-                "q": hw.state.q_meas[idx], "qdot": hw.state.qd_meas[idx], "q_cmd": ctrl.q_cmd,
-                "tau": hw.state.tau[idx], "setpoint_seq": ctrl.last_seq,
-                "setpoint_origin_ns": ctrl.last_origin_ns, "setpoint_rx_ns": ctrl.last_rx_ns,
-            }, origin_ns=now))
+            if exchange or ctrl.mode != self.sent_mode[c]:
+                self.sent_mode[c] = ctrl.mode
+                b.state[c].put(b.enc_state[c].encode({
+                    "controller": c, "tick": hw.tick_count, "mode": ctrl.mode,
+                    "q": hw.state.q_meas[idx], "qdot": hw.state.qd_meas[idx],
+                    "q_cmd": ctrl.q_cmd, "tau": hw.state.tau[idx],
+                    "setpoint_seq": ctrl.last_seq, "setpoint_origin_ns": ctrl.last_origin_ns,
+                    "setpoint_rx_ns": ctrl.last_rx_ns}, origin_ns=now))
             if ctrl.take_changed() or hw.tick_count % self.status_every == 0:
                 self._status(c)
         if r.reading is not None:
@@ -240,9 +254,11 @@ class Emulator:
 
     # ---------------------------------------------------------------- the loop
 
-    def step(self) -> None:
+    def step(self, report: bool = False) -> None:
+        """One tick; `report`: its states go out whatever the set-point period (in lockstep,
+        the tick a client asked for: it waits for them)."""
         self._read()
-        self._write(self.hw.tick())
+        self._write(self.hw.tick(), report)
 
     def run(self, stop: StopFlag) -> None:
         gc.collect()
@@ -280,7 +296,7 @@ class Emulator:
                 self.log.warning("clock/tick refused: %s", stats.last_error)
                 continue
             while self.hw.tick_count < m["tick"] and not stop.is_set():
-                self.step()
+                self.step(report=self.hw.tick_count + 1 == m["tick"])
 
     def _recv(self, stop: StopFlag) -> Any:
         """Wait for the next tick message without blocking shutdown (polls at 1 ms: a blocking

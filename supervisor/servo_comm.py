@@ -2,7 +2,8 @@
 
 Four loops (board.serve), each read -> update -> write:
 
-- upstream (per servo tick): the newest ControllerState of each controller -> `Assembly` ->
+- upstream (per controller state: once per set-point period): the newest ControllerState of
+  each controller -> `Assembly` ->
   one SystemState at the kinematics rate, and at once on a mode change (origin_ns kept:
   latency is measured from the controllers' sample);
 - downstream (per kinematics set-point): JointSetpoint -> `SetpointGuard` (the last line of
@@ -443,8 +444,8 @@ class ServoComm:
                                             msg.CONTROLLER_JOINTS.get(c))
             if m is None or m["controller"] != c:
                 continue
-            # the mode comes from the states alone (in order, every tick): a status that
-            # raced a newer state would set an old mode (a safe hold already reset)
+            # the mode comes from the states alone (in order, and one at every change): a
+            # status that raced a newer state would set an old mode (a safe hold already reset)
             self.supervisor.controller_faults[c] = m["fault"]
             self.supervisor.refine(c, m["fault"])
             period = round(m["setpoint_period_ms"] * 1e-3 / self.tick_s)

@@ -66,6 +66,19 @@ def test_config_file_errors(tmp_path: Path) -> None:
     assert json.loads(proc.stdout)["runs"]["modified"]["steps"] == 400
 
 
+def test_a_setpoint_period_longer_than_the_kinematics_period_is_refused(tmp_path: Path) -> None:
+    """The controllers' states pace the kinematics board: a 28 ms set-point period at the
+    250 Hz kinematics rate is an error before anything starts; 4 ms is what the launch sets."""
+    for command in (["launch"], ["faults", "--soak", "1"]):
+        proc = handarm(*command, "--set", "emulator.setpoint_period_s=0.028", "--set",
+                       "emulator.watchdog_s=0.2",
+                       "--out", str(tmp_path / "run"), cwd=tmp_path)
+        assert proc.returncode == 2, proc.stderr
+        lines = proc.stderr.strip().splitlines()
+        assert len(lines) == 1 and "longer than the kinematics period 0.004 s" in lines[0]
+        assert not (tmp_path / "run").exists()
+
+
 @pytest.mark.parametrize("argv", [[name] for name in COMMANDS] + [["bench", name]
                                                                   for name in BENCHES])
 def test_every_command_of_the_table_is_registered_by_its_module(argv: list[str]) -> None:

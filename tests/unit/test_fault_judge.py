@@ -16,13 +16,15 @@ DECEL = CFG.emulator.hand_decel_rad_s2  # rad/s^2
 QLIM = CFG.emulator.controller_config("hand_a").qlim
 
 
-def _window(q_cmd: list[np.ndarray]) -> Window:
-    """hand_a in SAFE_HOLD from tick 100 on, commanding q_cmd; at standstill after the last
+def _window(q_cmd: list[np.ndarray], every: int = 1) -> Window:
+    """hand_a in SAFE_HOLD from tick 100 on, commanding q_cmd, its state recorded every
+    `every` ticks (a set-point period) and at the hold; at standstill after the last
     command, and its measured position still from there on."""
     w = Window()
     for i, q in enumerate(q_cmd):
-        w.states["hand_a"].append({"tick": 100 + i, "t_ns": 1000 + i, "mode": "SAFE_HOLD",
-                                   "q_cmd": q.tolist()})
+        if i % every == 0 or i == 1:  # the hold's own state comes at once, off the grid
+            w.states["hand_a"].append({"tick": 100 + i, "t_ns": 1000 + i,
+                                       "mode": "SAFE_HOLD", "q_cmd": q.tolist()})
     end = 100 + len(q_cmd)
     w.statuses["hand_a"].append({"tick": end, "t_ns": 1000 + len(q_cmd), "standstill": True})
     w.truth = [{"tick": end + i, "t_ns": 1000 + len(q_cmd) + i, "q": q_cmd[-1].tolist()}
@@ -47,13 +49,16 @@ V0 = np.zeros(QLIM.shape[1])
 V0[:2] = 1.0, -0.5
 
 
-def test_braking_at_the_limit_passes() -> None:
-    assert _hold_checks(_window(_braking(MID, V0, DECEL, QLIM[0], QLIM[1])), HOLD, CFG) == []
+@pytest.mark.parametrize("every", [1, 4])
+def test_braking_at_the_limit_passes(every: int) -> None:
+    commands = _braking(MID, V0, DECEL, QLIM[0], QLIM[1])
+    assert _hold_checks(_window(commands, every), HOLD, CFG) == []
 
 
-def test_braking_harder_than_the_limit_is_named() -> None:
-    problems = _hold_checks(_window(_braking(MID, V0, 2 * DECEL, QLIM[0], QLIM[1])), HOLD,
-                            CFG)
+@pytest.mark.parametrize("every", [1, 4])
+def test_braking_harder_than_the_limit_is_named(every: int) -> None:
+    commands = _braking(MID, V0, 2 * DECEL, QLIM[0], QLIM[1])
+    problems = _hold_checks(_window(commands, every), HOLD, CFG)
     assert len(problems) == 1 and problems[0].startswith("hand_a braked at 80.00 rad/s^2")
 
 
