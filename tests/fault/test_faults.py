@@ -17,7 +17,7 @@ import pytest
 
 from handarm import config
 from handarm.cli import main
-from handarm.deploy import faults
+from handarm.deploy import faults, judge
 from handarm.deploy.launch import timing_overrides
 
 CI = ("emulator.watchdog_s=0.1", "emulator.setpoint_max_age_s=0.05", "bus.heartbeat_hz=5.0",
@@ -30,7 +30,7 @@ def out(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def run(out: Path) -> dict[str, faults.Result]:
+def run(out: Path) -> dict[str, judge.Result]:
     names = [n for n in faults.SCENARIOS if n not in faults.PARTITIONS]  # test_partition.py
     results, error = faults.run_faults(names, None, list(CI), out, progress=False)
     assert error is None, error
@@ -45,7 +45,7 @@ def cfg() -> config.Config:
     return config.load(None, [*faults.OVERRIDES, *timing_overrides(base), *CI])
 
 
-def _ticks_after(r: faults.Result) -> int:
+def _ticks_after(r: judge.Result) -> int:
     """The detection in ticks, from the result's detail ('N ticks after ...')."""
     for part in r.detail.split("; "):
         if " ticks after " in part:
@@ -53,7 +53,7 @@ def _ticks_after(r: faults.Result) -> int:
     raise AssertionError(f"{r.name}: no tick count in {r.detail!r}")
 
 
-def _count(r: faults.Result, counter: str) -> int:
+def _count(r: judge.Result, counter: str) -> int:
     for part in r.detail.split("; "):
         if part.startswith(counter + " +"):
             return int(part.split("+")[1])
@@ -61,21 +61,21 @@ def _count(r: faults.Result, counter: str) -> int:
 
 
 def test_every_scenario_passes_and_nothing_is_wrongly_applied(
-        run: dict[str, faults.Result]) -> None:
+        run: dict[str, judge.Result]) -> None:
     failed = {n: r.detail for n, r in run.items() if not r.passed}
     assert not failed, failed
     assert all(r.commands_wrongly_applied == 0 for r in run.values())
     assert all(r.max_limit_excess_rad == 0.0 for r in run.values())
 
 
-def test_no_fault_and_tolerated_faults_raise_no_fault(run: dict[str, faults.Result]) -> None:
+def test_no_fault_and_tolerated_faults_raise_no_fault(run: dict[str, judge.Result]) -> None:
     for name in ("no fault", "random loss 5 %", "burst below the threshold", "delay and jitter",
                  "reorder", "duplicate", "corrupt", "infeasible commands",
                  "hostile payloads", "rogue sessions", "between scenarios"):
         assert not run[name].detected, (name, run[name].detail)
 
 
-def test_a_command_stall_trips_the_watchdog_at_its_tick(run: dict[str, faults.Result],
+def test_a_command_stall_trips_the_watchdog_at_its_tick(run: dict[str, judge.Result],
                                                        cfg: config.Config) -> None:
     w = round(cfg.emulator.watchdog_s / cfg.emulator.tick_s)
     for name in ("command stall", "burst at the threshold", "flood of replays (10x)"):
@@ -85,7 +85,7 @@ def test_a_command_stall_trips_the_watchdog_at_its_tick(run: dict[str, faults.Re
 
 
 def test_stale_reordered_duplicated_and_corrupted_commands_are_counted(
-        run: dict[str, faults.Result]) -> None:
+        run: dict[str, judge.Result]) -> None:
     for name in ("delay and jitter", "reorder", "duplicate"):
         assert _count(run[name], "rejected_stale") > 10, run[name].detail
     assert _count(run["delay beyond the max age"], "rejected_stale") >= 1
@@ -100,7 +100,7 @@ def test_stale_reordered_duplicated_and_corrupted_commands_are_counted(
     assert _count(run["hostile payloads"], "rejected_invalid") > 350
 
 
-def test_force_faults_hold_the_system_within_their_cycles(run: dict[str, faults.Result],
+def test_force_faults_hold_the_system_within_their_cycles(run: dict[str, judge.Result],
                                                           cfg: config.Config) -> None:
     every = round(1.0 / (cfg.supervisor.kinematics.rate_hz * cfg.emulator.tick_s))
     assert "force reflex" in run["force spike (reflex)"].detail
@@ -114,7 +114,7 @@ def test_force_faults_hold_the_system_within_their_cycles(run: dict[str, faults.
 
 
 def test_a_killed_process_is_detected_and_comes_back_awaiting_reset(
-        run: dict[str, faults.Result], cfg: config.Config) -> None:
+        run: dict[str, judge.Result], cfg: config.Config) -> None:
     heartbeat_ms = 3.5 / cfg.bus.heartbeat_hz * 1e3
     for name in ("kinematics", "force_acq", "servo_comm", "emulator"):
         r = run[f"SIGKILL + restart {name}"]
@@ -124,18 +124,18 @@ def test_a_killed_process_is_detected_and_comes_back_awaiting_reset(
 
 
 def test_20_kill_restart_cycles_keep_memory_and_open_files(
-        run: dict[str, faults.Result]) -> None:
+        run: dict[str, judge.Result]) -> None:
     r = run["20 kill/restart cycles"]
     assert r.passed and "memory" in r.detail and "open files" in r.detail, r.detail
 
 
-def test_the_recorder_lost_almost_nothing(run: dict[str, faults.Result]) -> None:
+def test_the_recorder_lost_almost_nothing(run: dict[str, judge.Result]) -> None:
     assert sum(r.messages_lost for r in run.values()) <= 50, {
         n: r.messages_lost for n, r in run.items() if r.messages_lost}
 
 
 def test_faults_json_judges_the_run_again_with_the_issues_fields(
-        run: dict[str, faults.Result], out: Path, capsys: pytest.CaptureFixture[str]) -> None:
+        run: dict[str, judge.Result], out: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["faults", "--judge", str(out), "--json"]) == 0
     scenarios = json.loads(capsys.readouterr().out)["scenarios"]
     assert [s["name"] for s in scenarios] == list(run)

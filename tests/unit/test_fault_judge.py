@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from handarm import config
-from handarm.deploy.faults import Window, _hold_checks
+from handarm.deploy.judge import Window, _hold_checks
 
 CFG = config.load()
 TICK_S = CFG.emulator.tick_s
