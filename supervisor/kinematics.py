@@ -27,7 +27,9 @@ Age of the inputs: the state drives the loop (the newest only); the newest filte
 may be at most `forces_max_age` cycles older than the state ("no new sample for more than 5
 cycles") while the system runs, else the board reports "forces stale" on
 sys/fault/kinematics (force_acq or the sensors stopped, or fell that far behind) and
-servo_comm holds the system.
+servo_comm holds the system. A task starts (the READY hold set-point that makes the
+controllers run) only on forces that young: a force_acq still starting is waited for, not a
+fault.
 """
 
 from __future__ import annotations
@@ -214,6 +216,7 @@ class KinematicsBoard:
         self.forces_tick: int | None = None  # the newest filtered forces' tick
         self.forces_max_ticks = cfg.supervisor.kinematics.forces_max_age * self.every
         self.stale_reported = False
+        self.waiting_forces = False  # READY with a task, until the forces flow
         self.tick_ns = round(cfg.emulator.tick_s * 1e9)
         self.gate = RateGate(self.every)  # the servo ticks the cycles are due at
         self.last_state_tick = 0
@@ -267,6 +270,15 @@ class KinematicsBoard:
             self.core.seed(m["q_cmd"])
             self.log.info("seeded at tick %d (system %s)", m["tick"], self.mode)
         if self.mode == "READY":
+            if not self._forces_fresh(m["tick"]):
+                # the task starts on flowing forces: a force_acq whose first cycles came late
+                # (a start-up, a restart) would otherwise be a 'forces stale' fault at once
+                if not self.waiting_forces:
+                    self.waiting_forces = True
+                    self.log.info("tick %d: the task waits for fresh forces (newest: %s)",
+                                  m["tick"], self.forces_tick)
+                return
+            self.waiting_forces = False
             # A READY controller takes only a set-point at its held position (bumpless) and
             # then RUNS: send that until every controller runs, then the task goes on.
             self.pub_setpoint.put(self.enc_setpoint.encode(
@@ -291,19 +303,21 @@ class KinematicsBoard:
                 self.tips = f["tips"]
                 self.forces_tick = f["tick"]
 
+    def _forces_fresh(self, tick: int) -> bool:
+        return self.forces_tick is not None and tick - self.forces_tick <= self.forces_max_ticks
+
     def _check_forces_age(self, tick: int) -> None:
         """Once per cycle: report stale forces once per episode, while the system runs (the
         loop uses them only then; holding, READY, a start-up's stalls do not matter)."""
         if self.forces_tick is None or self.mode != "RUNNING":
             self.stale_reported = False
             return
-        age = tick - self.forces_tick
-        if age <= self.forces_max_ticks:
+        if self._forces_fresh(tick):
             self.stale_reported = False
         elif not self.stale_reported:
             self.stale_reported = True
-            fault = f"forces stale: the newest are of tick {self.forces_tick}, {age} ticks " \
-                    f"old (at most {self.forces_max_ticks})"
+            fault = f"forces stale: the newest are of tick {self.forces_tick}, " \
+                    f"{tick - self.forces_tick} ticks old (at most {self.forces_max_ticks})"
             self.pub_fault.put(self.enc_fault.encode({"tick": tick, "fault": fault}))
             self.log.error("%s", fault)
 

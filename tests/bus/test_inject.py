@@ -81,6 +81,27 @@ def test_kill_and_restart_through_the_launch(run: Path,
     _wait_mode(run, capsys, "READY", "RUNNING")  # the hold task goes on
 
 
+def test_a_task_waits_for_fresh_forces_instead_of_faulting(
+        run: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The forces cut off (force_acq's sys/forces dropped for 4 s, its heartbeat on): a
+    stale-forces hold; a reset meanwhile leaves the system READY, the task waiting, not held
+    again; once the forces flow it runs."""
+    assert main(["inject", "--run", str(run), "message", "sys/forces", "drop",
+                 "--duration", "4"]) == 0
+    assert "forces stale" in _wait_mode(run, capsys, "SAFE_HOLD")["fault"]
+    end = time.monotonic() + 3.0
+    while not _ctl(run, capsys, "reset")["ok"]:  # once at standstill
+        assert time.monotonic() < end
+    _wait_mode(run, capsys, "READY")
+    modes = set()
+    while time.monotonic() < end:  # the forces still cut off
+        modes.add(_ctl(run, capsys, "status")["mode"])
+    assert modes == {"READY"}, modes
+    _wait_mode(run, capsys, "RUNNING")
+    log = (run / "logs" / "kinematics.log").read_text(encoding="utf-8")
+    assert "the task waits for fresh forces" in log
+
+
 def test_bad_faults_are_refused_with_a_clear_error(run: Path,
                                                    capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["inject", "--run", str(run), "message", "no/such/key", "drop"]) == 2
