@@ -101,7 +101,7 @@ class Emulator:
         self.status_every = max(1, round(1.0 / (cfg.emulator.status_hz * cfg.emulator.tick_s)))
         # the states go out once per set-point period (the exchange with the host), and at
         # once when a controller's mode changes
-        self.state_every = max(1, round(cfg.emulator.setpoint_period_s / cfg.emulator.tick_s))
+        self.state_every = {c: ctrl.config.period_ticks for c, ctrl in self.hw.controllers.items()}
         self.sent_mode = dict.fromkeys(JOINTS, "")
         self.bus = self._declare()
         d = cfg.bus.deployment
@@ -215,12 +215,12 @@ class Emulator:
         hw, b = self.hw, self.bus
         now = time.monotonic_ns()
         self.heartbeat.beat(now * 1e-9)
-        exchange = report or hw.tick_count % self.state_every == 0
         for c, ctrl in hw.controllers.items():
             if hw.frozen(c):
                 continue  # its processor hangs: nothing from it (its status change waits)
             idx = JOINTS[c]
-            if exchange or ctrl.mode != self.sent_mode[c]:
+            if report or hw.tick_count % self.state_every[c] == 0 or \
+                    ctrl.mode != self.sent_mode[c]:
                 self.sent_mode[c] = ctrl.mode
                 b.state[c].put(b.enc_state[c].encode({
                     "controller": c, "tick": hw.tick_count, "mode": ctrl.mode,
