@@ -33,6 +33,7 @@ import numpy as np
 import zenoh
 
 from handarm import config, log
+from handarm.net import wait_socket
 from handarm.protocol import keys, session
 from handarm.protocol import messages as msg
 from handarm.protocol.codec import Encoder
@@ -343,13 +344,15 @@ class Baseline:
 
 
 def run(endpoint: str, out_dir: Path, rate_hz: float, duration_s: float, tick_s: float,
-        nice: Mapping[str, int] | None = None) -> Baseline:
-    """Run the three relays through the router at `endpoint` for `duration_s` once all are up.
+        nice: Mapping[str, int] | None = None, mesh_dir: Path | None = None) -> Baseline:
+    """Run the three relays on the router at `endpoint` for `duration_s` once all are up.
 
     Logs go to out_dir/logs/relay-<role>.log, the hardware's samples to out_dir/baseline.npz;
     the samples returned are the loops that started (origin) while all three were up. `nice`:
     niceness by the name of the process each relay mirrors (emulator, servo_comm,
-    kinematics: launch.NICE fits). RuntimeError if a relay does not come up within
+    kinematics: launch.NICE fits). `mesh_dir`: the relays are peers of a mesh, as the system's
+    processes are, on sockets of this directory, each linked to those started before it.
+    RuntimeError if a relay does not come up within
     START_TIMEOUT_S, dies, exits non-zero, or leaves no samples file.
     """
     _decimation(rate_hz, tick_s)
@@ -366,9 +369,19 @@ def run(endpoint: str, out_dir: Path, rate_hz: float, duration_s: float, tick_s:
         for role, mirror in MIRRORS.items():
             args = ["relay", role, "--connect", endpoint, "--rate", repr(rate_hz), "--tick-s",
                     repr(tick_s)]
+            if mesh_dir is not None:
+                args += ["--mode", "peer", "--listen", f"unixsock-stream/{mesh_dir}/"
+                         f"relay-{role}.sock", *[a for other in procs for a in (
+                             "--connect", f"unixsock-stream/{mesh_dir}/relay-{other}.sock")]]
             procs[role] = Process([*args, "--out", str(out)] if role == "hardware" else args,
                                   logs / f"relay-{role}.log", name=f"relay-{role}",
                                   nice=nice.get(mirror, 0))
+            if mesh_dir is not None:  # the next one links to it
+                try:
+                    wait_socket(mesh_dir / f"relay-{role}.sock", START_TIMEOUT_S,
+                                lambda: _check_alive(procs))
+                except TimeoutError as e:
+                    raise RuntimeError(f"relay {role}: {e}") from None
         _wait_up(endpoint, procs)
         first = time.monotonic_ns()
         end = time.monotonic() + duration_s

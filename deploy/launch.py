@@ -21,8 +21,10 @@ import argparse
 import json
 import logging
 import os
+import shutil
 import signal
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
@@ -31,7 +33,7 @@ from typing import Any
 
 from handarm import config
 from handarm.console import ProgressLine
-from handarm.net import free_port, wait_listening
+from handarm.net import free_port, wait_listening, wait_socket
 from handarm.protocol import credentials, session
 from handarm.servo_emulator import process as emulator
 from handarm.signals import StopFlag
@@ -56,6 +58,7 @@ NICE = {"recorder": -10, "emulator": -10, "servo_comm": -10, "kinematics": -10,
         "force_acq": -10, "router": -10}
 # SIGTERM to SIGABRT: the recorder first writes what it still holds (a backlog on a busy machine)
 STOP_TIMEOUT_S = {"recorder": 60.0}
+MAX_SOCKET_PATH = 107  # sun_path: 108 bytes with the final NUL
 START_TIMEOUT_S = 90.0  # imports and numba's cache: 2-5 s each, much more on a busy machine
 RUNNING_TIMEOUT_S = 30.0
 
@@ -80,6 +83,7 @@ class System:
     record: bool = True
     users: Path | None = None  # a secured bus: its credentials file (protocol/credentials.py)
     tls: TlsFiles | None = None  # TLS links: the router's certificate and key, the CA
+    mesh: bool = False  # bus.mesh: the processes on this host link directly (peers)
     log: logging.Logger = field(default_factory=lambda: logging.getLogger("handarm.launch"))
     processes: dict[str, Process] = field(default_factory=dict)
     exit_codes: dict[str, int] = field(default_factory=dict)
@@ -93,6 +97,9 @@ class System:
     # CPU use from `mark_cpu` (once running) to the stop: {name: (pid, cpu s)}, then %
     cpu_mark: tuple[float, dict[str, tuple[int, float]]] | None = None
     cpu_percent: dict[str, float] = field(default_factory=dict)
+    mesh_dir: Path | None = None  # the peers' unix sockets (a 0700 directory) while running
+    starts: dict[str, int] = field(default_factory=dict)  # how often each peer started
+    sockets: dict[str, Path] = field(default_factory=dict)  # each peer's current socket
 
     @property
     def recording(self) -> Path:
@@ -103,9 +110,15 @@ class System:
         logs.mkdir(parents=True, exist_ok=True)
         self.args[name] = list(args)
         host = self.hosts.get(name)
-        self.processes[name] = Process(args, logs / f"{name}.log", name=name,
+        peer, socket = self._peer(name)
+        self.processes[name] = Process([*args, *peer], logs / f"{name}.log", name=name,
                                        nice=NICE.get(name, 0), append=append,
                                        prefix=() if host is None else host.prefix)
+        if socket is not None:  # the next peer links to it
+            try:
+                wait_socket(socket, START_TIMEOUT_S, self.check)
+            except TimeoutError as e:
+                raise LaunchError(f"{name}: {e} (see {logs / f'{name}.log'})") from None
 
     def _write_pids(self) -> None:
         path = self.out / "processes.json"
@@ -155,8 +168,11 @@ class System:
         # a process on another host reaches the router at the host's veth address
         remote = {name: f"tcp/{h.router_ip}:{port}" for name, h in self.hosts.items()}
         listen = [a for e in (self.endpoint, *remote.values()) for a in ("--listen", e)]
+        if self.mesh:
+            self.mesh_dir = mesh_directory()
         self._start("router", ["router", *listen, *secured, *router,
-                               *(["--deployment", deployment] if secured else [])])
+                               *(["--deployment", deployment] if secured else []),
+                               *(["--mesh"] if self.mesh else [])])
         wait_listening(port, START_TIMEOUT_S)
         self.check()
         if self.record:
@@ -168,6 +184,23 @@ class System:
                                                         *trust]
             self._start(name, [*args, *here, *self.config_args])
         self._write_pids()
+
+    def _peer(self, name: str) -> tuple[list[str], Path | None]:
+        """A mesh member's session options and socket: a peer listening on a unix socket of
+        its own, new at each start, that links to every member running (their sockets exist:
+        each start waits for its socket). The launch makes the links, one per pair, not
+        zenoh's gossip: with gossip a peer restarted at once was left without some links, or
+        with every peer dialling every other, one started without any (both seen in the
+        fault suite). A process on another host, and the router, are not members."""
+        if self.mesh_dir is None or name == "router" or name in self.hosts:
+            return [], None
+        self.starts[name] = n = self.starts.get(name, 0) + 1
+        socket = self.mesh_dir / f"{name}.{n}.sock"
+        links = [a for other, p in self.processes.items() if other in self.sockets
+                 and other != name and p.alive()
+                 for a in ("--connect", f"unixsock-stream/{self.sockets[other]}")]
+        self.sockets[name] = socket
+        return ["--mode", "peer", "--listen", f"unixsock-stream/{socket}", *links], socket
 
     def session_config(self) -> Any:
         """The launch's own (operator) session on the router."""
@@ -230,10 +263,15 @@ class System:
     def stop(self, keep: Sequence[str] = ()) -> dict[str, int]:
         """Stop every process (but those in `keep`) in STOP_ORDER; the exit codes so far."""
         self._take_cpu()
-        for name in STOP_ORDER:
-            p = self.processes.get(name)
-            if p is not None and name not in self.exit_codes and name not in keep:
-                self.exit_codes[name] = p.stop(STOP_TIMEOUT_S.get(name, 5.0))
+        try:
+            for name in STOP_ORDER:
+                p = self.processes.get(name)
+                if p is not None and name not in self.exit_codes and name not in keep:
+                    self.exit_codes[name] = p.stop(STOP_TIMEOUT_S.get(name, 5.0))
+        finally:
+            if self.mesh_dir is not None and not keep:
+                shutil.rmtree(self.mesh_dir)
+                self.mesh_dir = None
         return self.exit_codes
 
 
@@ -316,7 +354,7 @@ def launch(scenario: str, config_path: Path | None, overrides: Sequence[str], ou
         encoding="utf-8")
     stop = StopFlag().install()
     system = System(config_args, out, users=None if users is None else credentials.ensure(users),
-                    tls=tls)
+                    tls=tls, mesh=cfg.bus.mesh)
     line = ProgressLine() if progress else None
     error: str | None = None
     try:
@@ -387,6 +425,20 @@ def compile_kernels(cfg: config.Config, log: logging.Logger) -> None:
     force_acq.warm_up()
     kinematics.warm_up(replace(cfg.solver, dt=1.0 / cfg.supervisor.kinematics.rate_hz))
     log.info("kernels ready in %.1f s", time.monotonic() - started)
+
+
+def mesh_directory() -> Path:
+    """A fresh directory for the peers' unix sockets, mode 0700: only this user's processes
+    can link to them (the same boundary as the credentials file's 0600); a socket's path
+    must fit the kernel's 108 bytes."""
+    path = Path(tempfile.mkdtemp(prefix="handarm-bus-"))
+    longest = len(f"{path}/servo_comm.999.sock.lock")
+    if longest > MAX_SOCKET_PATH:
+        path.rmdir()
+        raise LaunchError(f"the mesh's socket directory {path} is too long for a unix socket "
+                          f"({longest} > {MAX_SOCKET_PATH} bytes): set TMPDIR to a shorter "
+                          "directory, or --set bus.mesh=false")
+    return path
 
 
 def timing_overrides(cfg: config.Config) -> list[str]:

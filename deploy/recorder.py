@@ -59,8 +59,8 @@ CHANNEL = 1 << 17
 # The writing thread's niceness, set once the session and its subscriptions exist: zenoh's
 # receiving threads, created with the session, keep the launch's priority. A whole recorder at
 # the lowest priority was starved on saturated cores; its socket filled, and the router, held
-# by the BLOCK streams (states, sensor samples), stalled its deliveries to every subscriber
-# (servo_comm and force_acq together, 50-130 ms: false watchdog trips).
+# by the BLOCK streams (then the states and sensor samples too), stalled its deliveries to
+# every subscriber (servo_comm and force_acq together, 50-130 ms: false watchdog trips).
 WRITER_NICE = 5
 _U32 = 0xFFFFFFFF
 _json = json.JSONEncoder(separators=(",", ":"), allow_nan=False, check_circular=False).encode

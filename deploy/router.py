@@ -24,6 +24,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="TLS listeners (tls/HOST:PORT): the router's certificate (PEM)")
     p.add_argument("--tls-key", type=Path, metavar="FILE",
                    help="TLS listeners: the router's private key (PEM)")
+    p.add_argument("--mesh", action="store_true",
+                   help="the peers that connect here link to each other directly "
+                   "(deploy/README.md): never forward between them")
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING"))
     p.set_defaults(func=cmd_router)
 
@@ -41,8 +44,12 @@ def cmd_router(args: argparse.Namespace) -> int:
     logger = log.setup("router", args.log_level)
     stop = StopFlag().install()
     listen = args.listen or [session.DEFAULT_ROUTER]
+    if args.mesh:  # a peer's messages reach the others on their own links, not twice
+        extra["routing/router/peers_failover_brokering"] = False
     with session.open_session(session.make_config("router", listen=listen, extra=extra)):
-        logger.info("listening on %s%s%s", ", ".join(listen), "" if args.users is None else
+        logger.info("listening on %s%s%s%s", ", ".join(listen),
+                    "; brokering a mesh of peers" if args.mesh else "",
+                    "" if args.users is None else
                     f"; secured: users of {args.users}, access control of deployment "
                     f"{args.deployment}, default deny", "" if args.tls_cert is None else
                     f"; TLS certificate {args.tls_cert}")

@@ -131,6 +131,10 @@ class Bus:
 
     deployment: str = "default"
     heartbeat_hz: float = 20.0  # proc/<role>/heartbeat; consumers time out after 3.5 periods
+    # `handarm launch`: the processes on the router's host link to each other directly (zenoh
+    # peers over owner-only unix sockets, deploy/README.md) instead of through the router:
+    # half the loop's latency, none of the router's CPU. false: every message through it.
+    mesh: bool = True
 
     def __post_init__(self) -> None:
         keys.prefix(self.deployment)  # validates the name

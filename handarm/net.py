@@ -1,9 +1,12 @@
-"""Local TCP helpers for starting processes: a free port, and waiting for a listener."""
+"""Local helpers for starting processes: a free TCP port, and waiting for a listener (a TCP
+port or a unix socket)."""
 
 from __future__ import annotations
 
 import socket
 import time
+from collections.abc import Callable
+from pathlib import Path
 
 
 def free_port() -> int:
@@ -23,3 +26,15 @@ def wait_listening(port: int, timeout: float) -> None:
         except OSError:
             time.sleep(0.05)
     raise RuntimeError(f"nothing listens on 127.0.0.1:{port} after {timeout:.0f} s")
+
+
+def wait_socket(path: Path, timeout: float, check: Callable[[], None]) -> None:
+    """Return once the unix socket `path` exists (a zenoh peer listens there); `check()`
+    between looks (it raises if the process that should listen died); TimeoutError after
+    `timeout`."""
+    end = time.monotonic() + timeout
+    while not path.exists():
+        check()
+        if time.monotonic() > end:
+            raise TimeoutError(f"nothing listens on {path} after {timeout:.0f} s")
+        time.sleep(0.02)

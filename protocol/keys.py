@@ -37,6 +37,14 @@ CONTROL = QoS("INTERACTIVE_HIGH", "BLOCK", True, "fifo", 64)
 # on ops/command stopped force_acq for good). A ring drops the oldest instead.
 CONTROL_NEWEST = QoS("INTERACTIVE_HIGH", "BLOCK", True, "ring", 64)
 BULK = QoS("DATA_LOW", "DROP", False, "fifo", 256)
+# What the emulated hardware publishes in real time: never BLOCK. A servo loop does not wait for
+# its host: with BLOCK, a peer that stopped reading (a board shutting down) filled its link's
+# queue and froze the emulator's tick in put() for zenoh's 5 s block timeout (1 launch in 4
+# at stop, in the mesh, deploy/README.md). A full queue holds a put at most wait_before_drop
+# (5 ms), then the newest message is dropped and counted (sequence gaps). In lockstep it all
+# BLOCKs.
+HARDWARE = QoS("REAL_TIME", "DROP", True, "fifo", 1024)
+HARDWARE_STATUS = QoS("INTERACTIVE_HIGH", "DROP", True, "fifo", 64)
 
 
 @dataclass(frozen=True)
@@ -76,21 +84,19 @@ HARDWARE_ROLES = ("emulator", "servo_comm", "force_acq", "kinematics")
 STREAMS: tuple[Stream, ...] = (
     Stream("ctrl/{controller}/state", msg.CONTROLLER_STATE, "emulator", HW_READERS,
            "set-point period (1 ms; 4 ms at the 250 Hz kinematics rate), and on a mode change",
-           REALTIME_RELIABLE, "joint state, once per set-point period (measurements are never "
-           "dropped: a full queue delays the tick, counted as an overrun)"),
+           HARDWARE, "joint state, once per set-point period"),
     Stream("ctrl/{controller}/setpoint", msg.SETPOINT, "servo_comm", ("emulator", "recorder"),
            "set-point period (1 ms; 28 ms like the original)", REALTIME_FIFO,
            "joint set-points with velocity feed-forward"),
     Stream("ctrl/{controller}/status", msg.CONTROLLER_STATUS, "emulator",
-           (*HW_READERS, "monitor", "operator"), "10 Hz and on every change", CONTROL,
+           (*HW_READERS, "monitor", "operator"), "10 Hz and on every change", HARDWARE_STATUS,
            "state machine and counters"),
     Stream("ctrl/{controller}/command", msg.CONTROLLER_COMMAND, "servo_comm",
            ("emulator", "recorder"), "on event", CONTROL, "reset and emergency stop"),
     Stream("ctrl/{controller}/alive", None, "emulator", ("servo_comm", "monitor"), "token",
            CONTROL, "liveliness token of the controller"),
     Stream("sensors/raw", msg.SENSOR_SAMPLE, "emulator", ("force_acq", "recorder"),
-           "sensor rate (1 kHz)", REALTIME_RELIABLE, "fingertip and palm force readings "
-           "(never dropped, like the states)"),
+           "sensor rate (1 kHz)", HARDWARE, "fingertip and palm force readings"),
     Stream("truth", msg.TRUTH, "emulator", ("recorder",), "1 kHz", BULK,
            "ground truth for tests and recordings; never read by the supervisor"),
     Stream("clock/tick", msg.TICK, "clock", ("emulator",), "lockstep only",

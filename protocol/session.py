@@ -225,10 +225,24 @@ def add_session_arguments(parser: argparse.ArgumentParser, *, default_mode: str 
                    help="TLS endpoints (tls/HOST:PORT): the CA certificate (PEM) to trust")
 
 
+def peer_options(listen: Sequence[str] | None, users: Path | None) -> dict[str, Any]:
+    """make_config keyword arguments of a peer (a mesh member, deploy/README.md): it links to
+    the endpoints it is given (the router and the other peers: no gossip), fails at once if
+    one is unreachable, and with `users` requires of every peer that links to it a login of
+    that file. A peer must say where it listens: zenoh's default, tcp/[::]:0, opens it to any
+    network host, around the router's access control."""
+    if not listen:
+        raise ValueError("a peer needs --listen ENDPOINT, e.g. unixsock-stream//run/x.sock "
+                         "(zenoh's default listens on every interface)")
+    extra = {} if users is None else {
+        "transport/auth/usrpwd/dictionary_file": str(users.resolve())}
+    return {"exit_on_failure": True, "extra": extra}
+
+
 def config_from_args(args: argparse.Namespace, role: str | None = None, **kwargs: Any
                      ) -> zenoh.Config:
     """make_config from add_session_arguments' options (kwargs: make_config's others); with
-    --users, logged in as `role`."""
+    --users, logged in as `role`; `--mode peer`: peer_options."""
     connect = args.connect
     if connect is None:
         connect = [DEFAULT_ROUTER] if args.mode == "client" else []
@@ -236,6 +250,9 @@ def config_from_args(args: argparse.Namespace, role: str | None = None, **kwargs
         if role is None:
             raise ValueError("--users: this command has no role to log in as")
         kwargs.update(user=role, password=credentials.password(args.users, role))
+    if args.mode == "peer":  # the caller's own options win
+        peer = peer_options(args.listen, args.users)
+        kwargs = {**peer, **kwargs, "extra": {**peer["extra"], **kwargs.get("extra", {})}}
     if args.tls_ca is not None:
         kwargs["extra"] = {**kwargs.get("extra", {}), **tls_options(root_ca=args.tls_ca)}
     return make_config(args.mode, connect, args.listen or [], **kwargs)
