@@ -351,7 +351,8 @@ def run(endpoint: str, out_dir: Path, rate_hz: float, duration_s: float, tick_s:
     the samples returned are the loops that started (origin) while all three were up. `nice`:
     niceness by the name of the process each relay mirrors (emulator, servo_comm,
     kinematics: launch.NICE fits). `mesh_dir`: the relays are peers of a mesh, as the system's
-    processes are, on sockets of this directory, each linked to those started before it.
+    processes are, on sockets of this directory (named as the processes they mirror, start 0:
+    the system's own start at 1), each linked to those started before it.
     RuntimeError if a relay does not come up within
     START_TIMEOUT_S, dies, exits non-zero, or leaves no samples file.
     """
@@ -370,15 +371,15 @@ def run(endpoint: str, out_dir: Path, rate_hz: float, duration_s: float, tick_s:
             args = ["relay", role, "--connect", endpoint, "--rate", repr(rate_hz), "--tick-s",
                     repr(tick_s)]
             if mesh_dir is not None:
-                args += ["--mode", "peer", "--listen", f"unixsock-stream/{mesh_dir}/"
-                         f"relay-{role}.sock", *[a for other in procs for a in (
-                             "--connect", f"unixsock-stream/{mesh_dir}/relay-{other}.sock")]]
+                args += session.peer_arguments(
+                    session.peer_socket(mesh_dir, mirror, 0),
+                    [session.peer_socket(mesh_dir, MIRRORS[other], 0) for other in procs])
             procs[role] = Process([*args, "--out", str(out)] if role == "hardware" else args,
                                   logs / f"relay-{role}.log", name=f"relay-{role}",
                                   nice=nice.get(mirror, 0))
             if mesh_dir is not None:  # the next one links to it
                 try:
-                    wait_socket(mesh_dir / f"relay-{role}.sock", START_TIMEOUT_S,
+                    wait_socket(session.peer_socket(mesh_dir, mirror, 0), START_TIMEOUT_S,
                                 lambda: _check_alive(procs))
                 except TimeoutError as e:
                     raise RuntimeError(f"relay {role}: {e}") from None

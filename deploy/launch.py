@@ -118,7 +118,8 @@ class System:
             try:
                 wait_socket(socket, START_TIMEOUT_S, self.check)
             except TimeoutError as e:
-                raise LaunchError(f"{name}: {e} (see {logs / f'{name}.log'})") from None
+                raise LaunchError(f"{name}: {e} (see {self.processes[name].log_path})"
+                                  ) from None
 
     def _write_pids(self) -> None:
         path = self.out / "processes.json"
@@ -195,12 +196,11 @@ class System:
         if self.mesh_dir is None or name == "router" or name in self.hosts:
             return [], None
         self.starts[name] = n = self.starts.get(name, 0) + 1
-        socket = self.mesh_dir / f"{name}.{n}.sock"
-        links = [a for other, p in self.processes.items() if other in self.sockets
-                 and other != name and p.alive()
-                 for a in ("--connect", f"unixsock-stream/{self.sockets[other]}")]
+        socket = session.peer_socket(self.mesh_dir, name, n)
+        links = [self.sockets[other] for other, p in self.processes.items()
+                 if other in self.sockets and other != name and p.alive()]
         self.sockets[name] = socket
-        return ["--mode", "peer", "--listen", f"unixsock-stream/{socket}", *links], socket
+        return session.peer_arguments(socket, links), socket
 
     def session_config(self) -> Any:
         """The launch's own (operator) session on the router."""
@@ -432,7 +432,7 @@ def mesh_directory() -> Path:
     can link to them (the same boundary as the credentials file's 0600); a socket's path
     must fit the kernel's 108 bytes."""
     path = Path(tempfile.mkdtemp(prefix="handarm-bus-"))
-    longest = len(f"{path}/servo_comm.999.sock.lock")
+    longest = len(f"{session.peer_socket(path, 'servo_comm', 999)}.lock")  # zenoh's lock file
     if longest > MAX_SOCKET_PATH:
         path.rmdir()
         raise LaunchError(f"the mesh's socket directory {path} is too long for a unix socket "

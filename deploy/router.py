@@ -48,7 +48,7 @@ def cmd_router(args: argparse.Namespace) -> int:
         extra["routing/router/peers_failover_brokering"] = False
     with session.open_session(session.make_config("router", listen=listen, extra=extra)):
         logger.info("listening on %s%s%s%s", ", ".join(listen),
-                    "; brokering a mesh of peers" if args.mesh else "",
+                    "; a mesh: never forwarding between its peers" if args.mesh else "",
                     "" if args.users is None else
                     f"; secured: users of {args.users}, access control of deployment "
                     f"{args.deployment}, default deny", "" if args.tls_cert is None else

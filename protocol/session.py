@@ -239,6 +239,19 @@ def peer_options(listen: Sequence[str] | None, users: Path | None) -> dict[str, 
     return {"exit_on_failure": True, "extra": extra}
 
 
+def peer_socket(directory: Path, role: str, start: int) -> Path:
+    """The unix socket a mesh member listens on: one per role and start (a restarted process
+    never takes its predecessor's)."""
+    return directory / f"{role}.{start}.sock"
+
+
+def peer_arguments(socket: Path, links: Sequence[Path]) -> list[str]:
+    """A mesh member's command-line session options: a peer listening on `socket`, linked to
+    the members listening on `links` (add the router's --connect)."""
+    return ["--mode", "peer", "--listen", f"unixsock-stream/{socket}",
+            *[a for link in links for a in ("--connect", f"unixsock-stream/{link}")]]
+
+
 def config_from_args(args: argparse.Namespace, role: str | None = None, **kwargs: Any
                      ) -> zenoh.Config:
     """make_config from add_session_arguments' options (kwargs: make_config's others); with

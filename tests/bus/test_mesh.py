@@ -53,9 +53,9 @@ def peer(endpoint: str, users: Path, sockets: Path, role: str, *links: str) -> z
     """A mesh member's session, built as a launched process builds it (config_from_args):
     linked to the router and to the peers `links` (their sockets in `sockets`)."""
     args = _parser().parse_args([
-        "--mode", "peer", "--connect", endpoint,
-        *[a for other in links for a in ("--connect", f"unixsock-stream/{sockets}/{other}.sock")],
-        "--listen", f"unixsock-stream/{sockets}/{role}.sock", "--users", str(users)])
+        "--connect", endpoint, "--users", str(users), *session.peer_arguments(
+            session.peer_socket(sockets, role, 1),
+            [session.peer_socket(sockets, other, 1) for other in links])])
     return session.config_from_args(args, role)
 
 
@@ -119,7 +119,7 @@ def test_a_peer_s_socket_requires_a_login_of_the_file(
     router requires: a wrong password, an unknown user and no login are refused."""
     endpoint, users, sockets, _ = mesh
     with session.open_session(peer(endpoint, users, sockets, "emulator")):
-        target = [f"unixsock-stream/{sockets}/emulator.sock"]
+        target = [f"unixsock-stream/{session.peer_socket(sockets, 'emulator', 1)}"]
         for login in ({"user": "servo_comm", "password": "wrong"},
                       {"user": "intruder", "password": "x" * 32}, {}):
             with pytest.raises(session.SessionError), session.open_session(
@@ -148,5 +148,5 @@ def test_the_whole_system_runs_in_the_mesh(tmp_path: Path) -> None:
     assert_every_setpoint_applied(s["controllers"])
     assert s["recording"]["messages"] > 5000
     logs = tmp_path / "run" / "logs"
-    assert "brokering a mesh of peers" in (logs / "router.log").read_text()
+    assert "a mesh: never forwarding between its peers" in (logs / "router.log").read_text()
     assert set(Path(tempfile.gettempdir()).glob("handarm-bus-*")) == before
