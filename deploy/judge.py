@@ -26,6 +26,7 @@ import numpy as np
 from handarm import config
 from handarm.console import table
 from handarm.kinematics import models
+from handarm.protocol import messages as msg
 
 from . import recording
 
@@ -73,7 +74,7 @@ class Window:
     statuses: dict[str, list[dict[str, Any]]] = field(default_factory=lambda: defaultdict(list))
     system: list[dict[str, Any]] = field(default_factory=list)
     reports: list[dict[str, Any]] = field(default_factory=list)
-    truth: list[dict[str, Any]] = field(default_factory=list)
+    truth: list[dict[str, Any]] = field(default_factory=list)  # per tick: epoch, tick, q
     sensors: list[dict[str, Any]] = field(default_factory=list)
     seqs: dict[tuple[str, str, int], list[int]] = field(default_factory=lambda: defaultdict(list))
 
@@ -102,8 +103,9 @@ def read_windows(path: Path, marks: list[Mark]) -> list[Window]:
             w.system.append(m)
         elif kind.startswith("sys/fault/"):
             w.reports.append(m)
-        elif kind == "truth":
-            w.truth.append(m)
+        elif kind == "truth":  # a block of ticks: a row each
+            w.truth.extend({"epoch": m["epoch"], "tick": r["tick"], "q": r["q"]}
+                           for r in msg.truth_rows(m))
         elif kind == "sensors/raw":
             w.sensors.append(m)
     return windows
@@ -264,13 +266,14 @@ def _hold_checks(w: Window, hold: dict[str, Any], cfg: config.Config) -> list[st
         decel = (-np.where(at_limit, 0.0, dv) / span[1:end])[same]
         if decel.size and np.max(decel) > limit * 1.01 + 1e-9 / tick_s:
             problems.append(f"{c} braked at {np.max(decel):.2f} rad/s^2 (limit {limit:g})")
-    stills = [next((m["t_ns"] for m in statuses if m["t_ns"] >= hold["t_ns"] and
-                    m["standstill"]), None) for statuses in w.statuses.values()]
+    stills = [next((m for m in statuses if m["t_ns"] >= hold["t_ns"] and m["standstill"]),
+                   None) for statuses in w.statuses.values()]
     if not stills or None in stills:
         problems.append("no standstill reported by every controller")
         return problems
-    still = max(t for t in stills if t is not None)
-    q = np.array([m["q"] for m in w.truth if m["t_ns"] >= still])
+    still = max((m for m in stills if m is not None), key=lambda m: m["t_ns"])
+    q = np.array([r["q"] for r in w.truth
+                  if r["epoch"] == still["epoch"] and r["tick"] >= still["tick"]])
     if len(q) > 1:
         drift = float(np.max(np.abs(q - q[0])))
         if drift >= 1e-3:

@@ -81,5 +81,14 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
+def entry() -> int:
+    """The `handarm` command (and `python -m handarm.cli`): a process of its own, whose zenoh
+    threads are set up before any session opens (protocol/session.py: use_lean_runtime)."""
+    from handarm.protocol import session  # every command but --help imports numpy anyway
+
+    session.use_lean_runtime()
+    return main()
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(entry())

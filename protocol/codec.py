@@ -266,11 +266,15 @@ class _Plan:
         self.required = frozenset(f.name for f in fields if not f.optional)
         self.optional = frozenset(f.name for f in fields if f.optional)
         self.order = tuple(f.name for f in fields)
-        # (name, check, size) in schema order; size: None scalar, int fixed, "joints", "any"
-        self.checks: list[tuple[str, Any, int | str | None]] = []
+        # (name, check, size) in schema order; size: None scalar, int fixed, "joints", "any",
+        # or (rows field, row size): a block's array (its rows field is checked before it)
+        self.checks: list[tuple[str, Any, int | str | tuple[str, int] | None]] = []
         for f in fields:
             if f.kind in _SCALAR:
                 self.checks.append((f.name, _SCALAR[f.kind](f), None))
+            elif f.rows is not None:
+                assert isinstance(f.size, int)  # Field checks it
+                self.checks.append((f.name, _ARRAY[f.kind](f), (f.rows, f.size)))
             else:
                 size: int | str = "any" if f.size is None else f.size
                 if isinstance(size, str) and size not in ("joints", "any"):
@@ -356,6 +360,8 @@ class _Plan:
                     out[name] = check(obj[name], joints)
                 elif size == "any":
                     out[name] = check(obj[name], None)
+                elif type(size) is tuple:
+                    out[name] = check(obj[name], out[size[0]] * size[1])
                 else:
                     out[name] = check(obj[name], size)
         except _Fail as e:

@@ -35,10 +35,15 @@ def _number(f: Field) -> dict[str, Any]:
     return out
 
 
-def _property(f: Field) -> dict[str, Any]:
+def _property(f: Field, schema: Schema) -> dict[str, Any]:
     if f.kind in ("floats", "ints"):
         out: dict[str, Any] = {"type": "array", "items": _number(f)}
-        if isinstance(f.size, int):
+        if f.rows is not None:  # rows x size: the product is beyond JSON Schema
+            rows = schema.field(f.rows)
+            assert isinstance(f.size, int) and rows.lo is not None and rows.hi is not None
+            out["minItems"] = f.size * int(rows.lo)
+            out["maxItems"] = f.size * int(rows.hi)
+        elif isinstance(f.size, int):
             out["minItems"] = out["maxItems"] = f.size
         else:
             out["maxItems"] = MAX_JOINTS if f.size == "joints" else f.max_size
@@ -58,7 +63,7 @@ def _property(f: Field) -> dict[str, Any]:
 
 def json_schema(schema: Schema) -> dict[str, Any]:
     """The JSON Schema of one message of `schema` (header included), as a JSON-ready dict."""
-    props = {f.name: _property(f) for f in schema.all_fields}
+    props = {f.name: _property(f, schema) for f in schema.all_fields}
     props["v"]["const"] = schema.version  # the codec refuses any other version
     return {
         "$schema": DIALECT,

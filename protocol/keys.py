@@ -97,7 +97,8 @@ STREAMS: tuple[Stream, ...] = (
            CONTROL, "liveliness token of the controller"),
     Stream("sensors/raw", msg.SENSOR_SAMPLE, "emulator", ("force_acq", "recorder"),
            "sensor rate (1 kHz)", HARDWARE, "fingertip and palm force readings"),
-    Stream("truth", msg.TRUTH, "emulator", ("recorder",), "1 kHz", BULK,
+    Stream("truth", msg.TRUTH, "emulator", ("recorder",),
+           "every tick (1 kHz), in blocks of a set-point period (250 Hz)", BULK,
            "ground truth for tests and recordings; never read by the supervisor"),
     Stream("clock/tick", msg.TICK, "clock", ("emulator",), "lockstep only",
            REALTIME_RELIABLE, "advance the hardware to a tick (never dropped; on the "

@@ -7,6 +7,9 @@ proximal to distal) for the `sys/` messages.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from typing import Any
+
 from .schema import Field, Schema
 
 CONTROLLERS = ("puma", "hand_a", "hand_b")
@@ -103,17 +106,35 @@ SENSOR_SAMPLE = Schema("SensorSample", 1,
           size=4, lo=0, hi=1),
 ))
 
-TRUTH = Schema("GroundTruth", 1, "The emulator's true state, for tests and recordings only: "
-               "the supervisor never subscribes to it.", (
-    Field("tick", "int", lo=0, hi=2**62),
+# Ground truth goes out in blocks of consecutive ticks (the emulator's TruthBlock), of at most
+# this many ticks
+TRUTH_BLOCK_MAX = 8
+
+TRUTH = Schema("GroundTruth", 2, "The emulator's true state, for tests and recordings only: "
+               "the supervisor never subscribes to it. One message holds the consecutive "
+               "ticks `tick` .. `tick + ticks - 1`, each array one row per tick, oldest first.", (
+    Field("tick", "int", doc="the block's first tick", lo=0, hi=2**62),
+    Field("ticks", "int", doc="ticks in the block (rows of each array)", lo=1,
+          hi=TRUTH_BLOCK_MAX),
     Field("q", "floats", "rad", "true joint positions, system order", size=SYSTEM_JOINTS,
-          lo=-10.0, hi=10.0),
-    Field("qdot", "floats", "rad/s", size=SYSTEM_JOINTS, lo=-BIG, hi=BIG),
+          rows="ticks", lo=-10.0, hi=10.0),
+    Field("qdot", "floats", "rad/s", size=SYSTEM_JOINTS, rows="ticks", lo=-BIG, hi=BIG),
     Field("tips", "floats", "N", "true contact forces on the fingertips, base frame", size=9,
-          lo=-BIG, hi=BIG),
+          rows="ticks", lo=-BIG, hi=BIG),
     Field("palm", "floats", "N", "true contact force on the palm, base frame", size=3,
-          lo=-BIG, hi=BIG),
+          rows="ticks", lo=-BIG, hi=BIG),
 ))
+
+
+
+def truth_rows(m: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """A GroundTruth block as one dict per tick (tick, q, qdot, tips, palm), oldest first: of
+    a decoded message (numpy arrays) or of its JSON in a recording (lists)."""
+    arrays = [(f.name, f.size) for f in TRUTH.fields if f.rows is not None]
+    return [{"tick": m["tick"] + i,
+             **{name: m[name][i * size:(i + 1) * size] for name, size in arrays}}
+            for i in range(m["ticks"])]
+
 
 TICK = Schema("Tick", 1, "Lockstep clock: advance the hardware to this tick count.", (
     Field("tick", "int", doc="target tick (absolute: a duplicate is harmless)", lo=0,

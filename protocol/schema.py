@@ -1,8 +1,10 @@
 """How a message schema is declared: named, typed, unit-carrying fields with ranges.
 
 Every message is a msgpack map with the common header fields first (`HEADER`), then the
-schema's own fields. Arrays are msgpack arrays; their length is fixed by the schema or, for a
-per-controller array, by the controller's joint count (`size="joints"`).
+schema's own fields. Arrays are msgpack arrays; their length is fixed by the schema, or, for a
+per-controller array, by the controller's joint count (`size="joints"`), or, for a block of
+samples, `size` items per sample times the message's sample count (`rows`: the name of the int
+field that counts them).
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ class Field:
     unit: str = ""
     doc: str = ""
     size: int | str | None = None  # arrays: exact length, "joints" (per controller) or None
+    rows: str | None = None  # a block's arrays: `size` items per row, rows = this int field
     max_size: int = 64  # arrays of variable length: at most this many items
     lo: float | None = None  # inclusive range of a number or of every array item
     hi: float | None = None
@@ -29,6 +32,9 @@ class Field:
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
             raise ValueError(f"field {self.name}: unknown kind {self.kind!r}")
+        if self.rows is not None and (self.kind not in ("floats", "ints") or
+                                      not isinstance(self.size, int)):
+            raise ValueError(f"field {self.name}: rows need an array of a fixed row size")
 
 
 @dataclass(frozen=True)
@@ -45,10 +51,25 @@ class Schema:
         if twice:
             raise ValueError(f"schema {self.name}: field(s) {', '.join(twice)} declared twice "
                              "(the header's fields are every message's)")
+        for i, f in enumerate(self.fields):
+            if f.rows is None:
+                continue
+            counter = next((g for g in self.fields[:i] if g.name == f.rows), None)
+            if counter is None or counter.kind != "int" or counter.optional or \
+                    counter.lo is None or counter.lo < 1 or counter.hi is None:
+                raise ValueError(f"schema {self.name}: {f.name}'s rows {f.rows!r} must be a "
+                                 "required int field declared before it, with a range >= 1")
 
     @property
     def all_fields(self) -> tuple[Field, ...]:
         return HEADER + self.fields
+
+    def field(self, name: str) -> Field:
+        """The field of that name (KeyError if none)."""
+        for f in self.all_fields:
+            if f.name == name:
+                return f
+        raise KeyError(f"schema {self.name} has no field {name!r}")
 
 
 U63 = float(2**63 - 1)

@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import argparse
 import json
-from collections.abc import Iterator, Sequence
+import os
+from collections.abc import Iterator, MutableMapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -40,10 +41,30 @@ LINK_CONFIG = {**{f"transport/link/tx/queue/size/{p}": 16 for p in (
     "transport/link/rx/max_message_size": MAX_MESSAGE_BYTES}
 PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream", "unixpipe", "serial",
              "vsock")
+# zenoh's threads. By default a process runs up to five tokio runtimes (rx with 2 worker
+# threads, tx, app, acc, net), and a message crosses threads between them: a wake-up each,
+# costly on these VMs' two vCPUs. LEAN_RUNTIME hands rx, acc and net over to the app runtime
+# (one worker): a process's zenoh work is two threads, app (reads, routes, delivers, runs the
+# API) and tx (writes). Measured with the whole system launched, two rounds of 45 s holds
+# alternated in one invocation: 123-127 % of a core in all against 138-141 % with zenoh's
+# default, loop latency p50 1.84-2.07 against 2.31-2.38 ms. Reading and writing must stay on
+# separate threads: with tx handed over too (one thread), a router whose reading blocked on a
+# full BLOCK queue could never drain it (a lockstep emulator test stalled: its tick never came).
+# zenoh reads ZENOH_RUNTIME (RON) once, when the process's first session opens; a value the
+# user set is kept (e.g. more worker threads on a larger machine).
+ZENOH_RUNTIME = "ZENOH_RUNTIME"
+LEAN_RUNTIME = "(rx: (handover: app), acc: (handover: app), net: (handover: app))"
 
 
 class SessionError(RuntimeError):
     """A session could not be opened (zenoh's own message included)."""
+
+
+def use_lean_runtime(environ: MutableMapping[str, str] = os.environ) -> str:
+    """zenoh's runtimes on two threads (LEAN_RUNTIME) unless ZENOH_RUNTIME is set: call
+    before the process's first session opens (a process entry point: its children inherit
+    it). Returns the setting in force."""
+    return environ.setdefault(ZENOH_RUNTIME, LEAN_RUNTIME)
 
 
 def _check_endpoint(endpoint: str, what: str) -> str:

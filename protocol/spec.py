@@ -127,7 +127,8 @@ Every payload is untrusted. A receiver (the reference is `handarm.protocol.codec
    (`unknown_field`) and none is missing (`missing_field`).
 5. Validates every field: exact types (`wrong_type`: a bool is not an int, a float is not an
    int even when integral; an int is accepted where a float is expected), array lengths
-   (`wrong_size`; per-controller arrays have the controller's joint count), finite numbers
+   (`wrong_size`; per-controller arrays have the controller's joint count, a block's arrays
+   their row size times the block's row count, a field checked before them), finite numbers
    (`not_finite`: NaN and +-Inf are refused everywhere), ranges (`out_of_range`, inclusive
    bounds of the tables; for every item of an array), strings within their length and choices
    (`bad_choice`).
@@ -262,7 +263,9 @@ PUBLISHING = """\
   but a frozen process is only noticed when the link lease expires (seconds): also watch the
   age of the last state.
 - `sensors/raw` (SensorSample) at the sensor rate and `truth` (GroundTruth, for tests and
-  recordings only; the supervisor never reads it).
+  recordings only; the supervisor never reads it). The truth has a row for every tick, sent
+  in blocks with the states (once per set-point period, at most `TRUTH_BLOCK_MAX` = 8 ticks):
+  `tick` is the block's first tick, `ticks` its row count; the last block at shutdown.
 - Every process also holds a token on `proc/<role>/alive`.
 """
 
@@ -366,6 +369,8 @@ def _size(f: Field) -> str:
         return "joints (" + ", ".join(f"{c} {n}" for c, n in msg.CONTROLLER_JOINTS.items()) + ")"
     if f.size is None:
         return f"0-{f.max_size}"
+    if f.rows is not None:
+        return f"{f.size} per row, `{f.rows}` rows"
     return str(f.size)
 
 

@@ -6,8 +6,8 @@ read:   drain commands and set-points (untrusted bytes: decoded and validated, r
 update: `Hardware.tick` (controllers, PD laws, plant, world, sensors);
 write:  each controller's state (once per set-point period, and at once when its mode
         changes), status (10 Hz and on change), the sensor sample (at the sensor rate), the
-        ground truth (every tick), the heartbeat (heartbeat_hz); a frozen controller (an
-        injected fault) publishes nothing.
+        ground truth (every tick, sent in blocks with the states: `TruthBlock`), the
+        heartbeat (heartbeat_hz); a frozen controller (an injected fault) publishes nothing.
 
 A controller exchanges one state and one set-point with the host per set-point period
 (`setpoint_period_s`; 28 ms is the LSI-11 period of the Unimation controllers); its joint
@@ -37,6 +37,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
 import zenoh
 
 from handarm.config import Config
@@ -73,6 +74,44 @@ class _Bus:
     enc_truth: Encoder | None = None
 
 
+class TruthBlock:
+    """The ground truth of consecutive ticks, one row per tick, sent as one GroundTruth.
+
+    Each message costs the emulator, the router and the recorder a wake-up of their threads.
+    Blocks of 4 ticks instead of a message per tick took 7.6 % of a core off those three
+    processes (three A/B pairs of 45 s holds). The rows go out every `ticks` ticks (the
+    states' period: in the same wake-up), at a lockstep client's tick and at shutdown.
+    """
+
+    def __init__(self, ticks: int) -> None:
+        if not 1 <= ticks <= msg.TRUTH_BLOCK_MAX:
+            raise ValueError(f"truth block of {ticks} ticks: must be 1-{msg.TRUTH_BLOCK_MAX}")
+        self.ticks = ticks
+        n = msg.SYSTEM_JOINTS
+        self.q, self.qdot = np.zeros((ticks, n)), np.zeros((ticks, n))
+        self.tips, self.palm = np.zeros((ticks, 9)), np.zeros((ticks, 3))
+        self.first = 0  # the first row's tick
+        self.rows = 0
+
+    def add(self, tick: int, q: np.ndarray, qdot: np.ndarray, tips: np.ndarray,
+            palm: np.ndarray) -> bool:
+        """One tick's row; True when the block is full (send it: `take`)."""
+        i = self.rows
+        if i == 0:
+            self.first = tick
+        self.q[i], self.qdot[i], self.tips[i], self.palm[i] = q, qdot, tips.ravel(), palm
+        self.rows = i + 1
+        return self.rows == self.ticks
+
+    def take(self) -> dict[str, Any]:
+        """The GroundTruth fields of the rows held (at least one), and an empty block. The
+        arrays are views of the block's buffers: encode them before the next `add`."""
+        n, self.rows = self.rows, 0
+        return {"tick": self.first, "ticks": n, "q": self.q[:n].ravel(),
+                "qdot": self.qdot[:n].ravel(), "tips": self.tips[:n].ravel(),
+                "palm": self.palm[:n].ravel()}
+
+
 def warm_up(cfg: Config) -> None:
     """Compile (or load from numba's cache) the plant's and the world's kernels: a scratch
     tick before going live, or the first tick (the heartbeat's) stalled the loop."""
@@ -103,6 +142,7 @@ class Emulator:
         # once when a controller's mode changes
         self.state_every = {c: ctrl.config.period_ticks for c, ctrl in self.hw.controllers.items()}
         self.sent_mode = dict.fromkeys(JOINTS, "")
+        self.truth = TruthBlock(min(min(self.state_every.values()), msg.TRUTH_BLOCK_MAX))
         self.bus = self._declare()
         d = cfg.bus.deployment
         self.heartbeat = Heartbeat(zsession, d, ROLE, cfg.bus.heartbeat_hz)
@@ -235,9 +275,14 @@ class Emulator:
                 "tick": hw.tick_count, "sample": r.reading.sample,
                 "tips": r.reading.tips.ravel(), "palm": r.reading.palm,
                 "saturated": r.reading.saturated}, origin_ns=now))
-        b.truth.put(b.enc_truth.encode({
-            "tick": hw.tick_count, "q": hw.state.q, "qdot": hw.state.qd,
-            "tips": r.tips.ravel(), "palm": r.palm}, origin_ns=now))
+        if self.truth.add(hw.tick_count, hw.state.q, hw.state.qd, r.tips, r.palm) or report:
+            self.send_truth(now)
+
+    def send_truth(self, origin_ns: int | None = None) -> None:
+        """The truth rows held, if any (origin_ns: the last row's time)."""
+        if self.truth.rows:
+            self.bus.truth.put(self.bus.enc_truth.encode(self.truth.take(),
+                                                         origin_ns=origin_ns))
 
     def _status(self, c: str) -> None:
         ctrl, cfg = self.hw.controllers[c], self.cfg.emulator
@@ -325,7 +370,10 @@ def run(cfg: Config, zconfig: zenoh.Config, lockstep: bool, stop: StopFlag,
             try:
                 emulator.run(stop)
             finally:
-                emulator.faults.close()
+                try:
+                    emulator.send_truth()  # the last ticks' rows
+                finally:
+                    emulator.faults.close()
                 log.info("stopping after %d ticks (%d overruns)", emulator.hw.tick_count,
                          emulator.overruns)
     finally:

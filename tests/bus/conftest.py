@@ -171,7 +171,7 @@ class LockstepClient:
     def _on_truth(self, sample: Any) -> None:
         m = codec.decode(msg.TRUTH, sample.payload.to_bytes())
         with self._cv:
-            self.truth[m["tick"]] = m
+            self.truth.update((row["tick"], row) for row in msg.truth_rows(m))
             self._cv.notify_all()
 
     def _wait(self, what: str, ready: Callable[[], Any],

@@ -24,6 +24,7 @@ from test_launch import CI  # tests/bus is on the path
 from handarm.cli import main
 from handarm.deploy import recording
 from handarm.kinematics import models
+from handarm.protocol import messages as msg
 from handarm.protocol import session
 from handarm.supervisor.params import KinematicsParams
 from handarm.supervisor.task import Task, to_toml
@@ -82,7 +83,7 @@ def read_back(path: Path) -> tuple[dict[int, Any], dict[int, Any], dict[int, Any
         elif topic.endswith("/sys/diag"):
             diags[m["tick"]] = m
         elif topic.endswith("/truth"):
-            truth[m["tick"]] = m
+            truth.update((row["tick"], row) for row in msg.truth_rows(m))
     return states, setpoints, diags, truth
 
 

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from handarm.deploy import recording
+from handarm.protocol import messages
 
 LAUNCH = [sys.executable, "-m", "handarm.cli", "launch"]
 # CI shares its two cores: the watchdog here is the emulator's upper bound, 200 ms, and the
@@ -78,9 +79,15 @@ def test_puma_finger_line_on_the_bus(tmp_path: Path) -> None:
     r = s["recording"]
     assert r["sequence_gaps"] == 0 and r["messages"] > 10_000
     topics: dict[str, int] = {}
-    for topic, _, _ in recording.messages(Path(r["path"])):
+    truth_ticks: list[int] = []
+    for topic, _, message in recording.messages(Path(r["path"])):
         topics[topic] = topics.get(topic, 0) + 1
+        if topic.endswith("/truth"):
+            truth_ticks += [row["tick"] for row in messages.truth_rows(message)]
     assert sum(topics.values()) == r["messages"]
+    # the truth in blocks of ticks (one per state period): every tick recorded, once, in order
+    assert truth_ticks == list(range(truth_ticks[0], truth_ticks[0] + len(truth_ticks)))
+    assert topics["handarm/default/truth"] * 3 < len(truth_ticks)
     # a diagnostics message per step; before the first, the held position while READY
     held = topics["handarm/default/sys/setpoint"] - topics["handarm/default/sys/diag"]
     assert 0 < held < 200
@@ -115,8 +122,8 @@ def test_puma_finger_force_on_the_bus(tmp_path: Path) -> None:
     pressed: dict[int, float] = {}
     last_step = 0
     for topic, _, m in recording.messages(Path(s["recording"]["path"])):
-        if topic.endswith("/truth"):
-            pressed[m["tick"]] = -m["tips"][0]  # the plane pushes back along its normal, -x
+        if topic.endswith("/truth"):  # the plane pushes back along its normal, -x
+            pressed.update((row["tick"], -row["tips"][0]) for row in messages.truth_rows(m))
         elif topic.endswith("/sys/diag"):
             last_step = max(last_step, m["tick"])
     tail = np.array([f for t, f in pressed.items() if last_step - 500 < t <= last_step])

@@ -53,8 +53,8 @@ def sample(schema: Schema, controller: str = "puma") -> dict[str, Any]:
         return dict(tick=5000, sample=4999, tips=np.array([0.1, -0.2, 2.5] * 3),
                     palm=[0.0, 0.0, -1.25], saturated=np.array([0, 0, 1, 0]))
     if schema is m.TRUTH:
-        return dict(tick=5000, q=q_puma() + q_hand(9), qdot=[0.0] * 15, tips=[0.5] * 9,
-                    palm=[0.0, 0.0, 0.0])
+        return dict(tick=5000, ticks=2, q=(q_puma() + q_hand(9)) * 2, qdot=[0.0] * 30,
+                    tips=[0.5] * 18, palm=[0.0, 0.0, 0.0, 0.0, 0.0, -0.1])
     if schema is m.TICK:
         return dict(tick=42)
     if schema is m.SYSTEM_STATE:
@@ -162,6 +162,58 @@ def test_every_schema_has_a_sample() -> None:
 def test_a_schema_cannot_redeclare_a_header_field() -> None:
     with pytest.raises(ValueError, match="seq declared twice"):
         Schema("Reply", 1, "", (Field("seq", "int"),))
+
+
+@pytest.mark.parametrize(("fields", "match"), [
+    ((Field("q", "floats", size=3, rows="n"),), "must be a required int field declared before"),
+    ((Field("q", "floats", size=3, rows="n"), Field("n", "int", lo=1, hi=4)), "declared before"),
+    ((Field("n", "float", lo=1, hi=4), Field("q", "floats", size=3, rows="n")), "int field"),
+    ((Field("n", "int", lo=0, hi=4), Field("q", "floats", size=3, rows="n")), "range >= 1"),
+    ((Field("n", "int", lo=1), Field("q", "floats", size=3, rows="n")), "range >= 1"),
+    ((Field("n", "int", lo=1, hi=4, optional=True), Field("q", "floats", size=3, rows="n")),
+     "required"),
+])
+def test_a_block_array_needs_its_row_count_declared_before_it(fields: tuple[Field, ...],
+                                                              match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        Schema("Block", 1, "", fields)
+
+
+@pytest.mark.parametrize("size", [None, "joints"])
+def test_a_block_array_has_a_fixed_row_size(size: str | None) -> None:
+    with pytest.raises(ValueError, match="fixed row size"):
+        Field("q", "floats", size=size, rows="n")
+
+
+def truth_block(ticks: int, rows: int | None = None) -> dict[str, Any]:
+    """A GroundTruth wire dict of `ticks` ticks whose arrays hold `rows` rows."""
+    n = ticks if rows is None else rows
+    return {"v": m.TRUTH.version, "sender": "emulator", "epoch": EPOCH, "seq": 1, "t_ns": 1,
+            "origin_ns": 1, "tick": 100, "ticks": ticks, "q": [0.1] * 15 * n,
+            "qdot": [0.0] * 15 * n, "tips": [0.0] * 9 * n, "palm": [0.0] * 3 * n}
+
+
+@pytest.mark.parametrize(("ticks", "rows", "reason", "field"), [
+    (2, 3, "wrong_size", "q"), (3, 2, "wrong_size", "q"), (0, 0, "out_of_range", "ticks"),
+    (m.TRUTH_BLOCK_MAX + 1, m.TRUTH_BLOCK_MAX + 1, "out_of_range", "ticks"),
+])
+def test_a_block_is_refused_unless_every_array_holds_its_rows(ticks: int, rows: int,
+                                                              reason: str, field: str) -> None:
+    with pytest.raises(ProtocolError) as info:
+        codec.decode(m.TRUTH, pack(truth_block(ticks, rows)))
+    assert (info.value.reason, info.value.field) == (reason, field)
+
+
+def test_a_block_of_the_most_ticks_fits_the_schema_and_splits_into_rows() -> None:
+    d = truth_block(m.TRUTH_BLOCK_MAX)
+    d["q"] = [i / 100 for i in range(15 * m.TRUTH_BLOCK_MAX)]
+    payload = pack(d)
+    assert len(payload) <= m.TRUTH.max_bytes
+    rows = m.truth_rows(codec.decode(m.TRUTH, payload))
+    assert [r["tick"] for r in rows] == list(range(100, 100 + m.TRUTH_BLOCK_MAX))
+    assert [r["q"][0] for r in rows] == [15 * i / 100 for i in range(m.TRUTH_BLOCK_MAX)]
+    assert all(len(r["q"]) == 15 and len(r["tips"]) == 9 and len(r["palm"]) == 3 for r in rows)
+    assert m.truth_rows(d)[1]["q"] == d["q"][15:30]  # a recording's JSON (lists) too
 
 
 def test_encoder_counts_seq_and_takes_numpy() -> None:

@@ -26,9 +26,11 @@ def _window(q_cmd: list[np.ndarray], every: int = 1) -> Window:
             w.states["hand_a"].append({"tick": 100 + i, "t_ns": 1000 + i,
                                        "mode": "SAFE_HOLD", "q_cmd": q.tolist()})
     end = 100 + len(q_cmd)
-    w.statuses["hand_a"].append({"tick": end, "t_ns": 1000 + len(q_cmd), "standstill": True})
-    w.truth = [{"tick": end + i, "t_ns": 1000 + len(q_cmd) + i, "q": q_cmd[-1].tolist()}
-               for i in range(3)]
+    w.statuses["hand_a"].append({"epoch": 1, "tick": end, "t_ns": 1000 + len(q_cmd),
+                                 "standstill": True})
+    # the truth's rows: one before the standstill (still moving), three from it on
+    w.truth = [{"epoch": 1, "tick": end - 1, "q": q_cmd[-2] + 0.01}] + [
+        {"epoch": 1, "tick": end + i, "q": q_cmd[-1].copy()} for i in range(3)]
     return w
 
 
@@ -79,7 +81,7 @@ def test_a_command_stopped_by_its_joint_limit_is_not_braking() -> None:
 @pytest.mark.parametrize("drift", [0.0, 2e-3])
 def test_drift_in_hold_is_measured_on_the_true_position(drift: float) -> None:
     w = _window(_braking(MID, V0, DECEL, QLIM[0], QLIM[1]))
-    w.truth[-1]["q"] = (np.asarray(w.truth[-1]["q"]) + drift).tolist()
+    w.truth[-1]["q"] = w.truth[-1]["q"] + drift
     assert _hold_checks(w, HOLD, CFG) == ([] if drift == 0.0 else ["drift in hold 2.00 mrad"])
 
 

@@ -115,8 +115,13 @@ def mutations(schema: Schema) -> Iterator[tuple[str, dict[str, Any]]]:
         wrong = "a string" if f.kind != "str" else 3
         yield f"{f.name}: wrong type", {**base, f.name: wrong}
         if f.kind in ("floats", "ints"):
-            max_items = jsonschema.MAX_JOINTS if f.size == "joints" else (
-                f.size if isinstance(f.size, int) else f.max_size)
+            if f.rows is not None:  # a block's array: its row size times the most rows
+                rows = schema.field(f.rows)
+                assert rows.hi is not None and isinstance(f.size, int)
+                max_items = int(rows.hi) * f.size
+            else:
+                max_items = jsonschema.MAX_JOINTS if f.size == "joints" else (
+                    f.size if isinstance(f.size, int) else f.max_size)
             yield f"{f.name}: too many items", {**base, f.name: base[f.name][:1] * (max_items + 1)}
             yield f"{f.name}: wrong item type", {**base, f.name: [True, *base[f.name][1:]]}
         if f.kind in ("int", "float", "floats", "ints") and f.hi is not None and f.hi < 1e300:
