@@ -126,7 +126,6 @@ TRUTH = Schema("GroundTruth", 2, "The emulator's true state, for tests and recor
 ))
 
 
-
 def truth_rows(m: Mapping[str, Any]) -> list[dict[str, Any]]:
     """A GroundTruth block as one dict per tick (tick, q, qdot, tips, palm), oldest first: of
     a decoded message (numpy arrays) or of its JSON in a recording (lists)."""
