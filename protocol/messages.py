@@ -126,12 +126,14 @@ TRUTH = Schema("GroundTruth", 2, "The emulator's true state, for tests and recor
 ))
 
 
+_TRUTH_ROWS = [(f.name, f.size) for f in TRUTH.fields if isinstance(f.size, int) and f.rows]
+
+
 def truth_rows(m: Mapping[str, Any]) -> list[dict[str, Any]]:
     """A GroundTruth block as one dict per tick (tick, q, qdot, tips, palm), oldest first: of
     a decoded message (numpy arrays) or of its JSON in a recording (lists)."""
-    arrays = [(f.name, f.size) for f in TRUTH.fields if f.rows is not None]
     return [{"tick": m["tick"] + i,
-             **{name: m[name][i * size:(i + 1) * size] for name, size in arrays}}
+             **{name: m[name][i * size:(i + 1) * size] for name, size in _TRUTH_ROWS}}
             for i in range(m["ticks"])]
 
 
