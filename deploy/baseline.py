@@ -60,7 +60,6 @@ REPRESENTATIVE_TICK = 10_000
 FILL = 0.123456789
 START_TIMEOUT_S = 60.0
 DEFAULTS = config.Config()
-RELAY_CONFIG = config.load(None, [f"bus.deployment={DEPLOYMENT}"])  # relays beat heartbeats too
 
 
 # --------------------------------------------------------------------------------------------
@@ -292,6 +291,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="servo tick (default %(default)g)")
     p.add_argument("--out", type=Path, metavar="FILE",
                    help="hardware only: the samples (.npz), written on exit")
+    p.add_argument("--realtime", type=int, default=DEFAULTS.realtime.priority,
+                   metavar="PRIORITY", help="SCHED_FIFO priority once up, as the process it "
+                   "mirrors (0: normal scheduling; default %(default)d)")
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING"))
     p.set_defaults(func=cmd_relay)
 
@@ -318,14 +320,17 @@ def cmd_relay(args: argparse.Namespace) -> int:
     stop = StopFlag().install()
     zconfig = session.config_from_args(args)
     role = MIRRORS[args.role]
+    # the relays beat heartbeats too, on the baseline's deployment
+    cfg = config.load(None, [f"bus.deployment={DEPLOYMENT}",
+                             f"realtime.priority={args.realtime}"])
     if args.role == "servo_comm":
-        return board.serve(role, zconfig, ServoCommRelay, RELAY_CONFIG, stop, logger)
+        return board.serve(role, zconfig, ServoCommRelay, cfg, stop, logger)
     if args.role == "kinematics":
-        return board.serve(role, zconfig, lambda zs: KinematicsRelay(zs, every), RELAY_CONFIG,
-                           stop, logger)
+        return board.serve(role, zconfig, lambda zs: KinematicsRelay(zs, every), cfg, stop,
+                           logger)
     record = Record()
     code = board.serve(role, zconfig, lambda zs: HardwareRelay(
-        zs, round(args.tick_s * 1e9), every, record, stop), RELAY_CONFIG, stop, logger)
+        zs, round(args.tick_s * 1e9), every, record, stop), cfg, stop, logger)
     logger.info("%d samples, %d overruns -> %s", record.save(args.out), record.overruns,
                 args.out)
     return code
@@ -344,15 +349,18 @@ class Baseline:
 
 
 def run(endpoint: str, out_dir: Path, rate_hz: float, duration_s: float, tick_s: float,
-        nice: Mapping[str, int] | None = None, mesh_dir: Path | None = None) -> Baseline:
+        nice: Mapping[str, int] | None = None, mesh_dir: Path | None = None,
+        realtime: int = 0) -> Baseline:
     """Run the three relays on the router at `endpoint` for `duration_s` once all are up.
 
     Logs go to out_dir/logs/relay-<role>.log, the hardware's samples to out_dir/baseline.npz;
     the samples returned are the loops that started (origin) while all three were up. `nice`:
     niceness by the name of the process each relay mirrors (emulator, servo_comm,
-    kinematics: launch.NICE fits). `mesh_dir`: the relays are peers of a mesh, as the system's
-    processes are, on sockets of this directory (named as the processes they mirror, start 0:
-    the system's own start at 1), each linked to those started before it.
+    kinematics: launch.NICE fits). `realtime`: the relays' SCHED_FIFO priority (the
+    system's realtime.priority; 0: normal scheduling). `mesh_dir`: the relays are peers of a
+    mesh, as the system's processes are, on sockets of this directory (named as the processes
+    they mirror, start 0: the system's own start at 1), each linked to those started before
+    it.
     RuntimeError if a relay does not come up within
     START_TIMEOUT_S, dies, exits non-zero, or leaves no samples file.
     """
@@ -369,7 +377,7 @@ def run(endpoint: str, out_dir: Path, rate_hz: float, duration_s: float, tick_s:
     try:
         for role, mirror in MIRRORS.items():
             args = ["relay", role, "--connect", endpoint, "--rate", repr(rate_hz), "--tick-s",
-                    repr(tick_s)]
+                    repr(tick_s), "--realtime", str(realtime)]
             if mesh_dir is not None:
                 args += session.peer_arguments(
                     session.peer_socket(mesh_dir, mirror, 0),

@@ -74,7 +74,7 @@ def measure(rate: float, duration: float, config_path: Path | None, overrides: l
             print(f"baseline: a pure relay over the same hops for {duration:g} s",
                   flush=True)
         b = baseline.run(system.endpoint, out / "baseline", rate, duration,
-                         cfg.emulator.tick_s, NICE, system.mesh_dir)
+                         cfg.emulator.tick_s, NICE, system.mesh_dir, cfg.realtime.priority)
         return {"baseline": {**percentiles_us(b.samples["end_to_end"]),
                              "hops": {h: percentiles_us(b.samples[h]) for h in HOPS},
                              "overruns": b.overruns, "payload_bytes": b.payload_bytes}}

@@ -670,7 +670,7 @@ def run_faults(names: list[str], config_path: Path | None, overrides: list[str],
     out.mkdir(parents=True, exist_ok=True)
     users = credentials.ensure(out / "users") if secure else None
     stop = StopFlag().install()
-    system = System(config_args, out, users=users, mesh=cfg.bus.mesh)
+    system = System(config_args, out, users=users, mesh=cfg.bus.mesh, realtime=cfg.realtime)
     if partition:
         system.hosts["emulator"] = netns.Host(1)
     line = ProgressLine() if progress else None

@@ -84,6 +84,8 @@ class System:
     users: Path | None = None  # a secured bus: its credentials file (protocol/credentials.py)
     tls: TlsFiles | None = None  # TLS links: the router's certificate and key, the CA
     mesh: bool = False  # bus.mesh: the processes on this host link directly (peers)
+    # the router's scheduling (the other processes read theirs from the configuration)
+    realtime: config.Realtime = field(default_factory=lambda: config.Realtime(priority=0))
     log: logging.Logger = field(default_factory=lambda: logging.getLogger("handarm.launch"))
     processes: dict[str, Process] = field(default_factory=dict)
     exit_codes: dict[str, int] = field(default_factory=dict)
@@ -173,7 +175,9 @@ class System:
             self.mesh_dir = mesh_directory()
         self._start("router", ["router", *listen, *secured, *router,
                                *(["--deployment", deployment] if secured else []),
-                               *(["--mesh"] if self.mesh else [])])
+                               *(["--mesh"] if self.mesh else []),
+                               "--realtime", str(self.realtime.priority),
+                               *(["--realtime-required"] if self.realtime.required else [])])
         wait_listening(port, START_TIMEOUT_S)
         self.check()
         if self.record:
@@ -354,7 +358,7 @@ def launch(scenario: str, config_path: Path | None, overrides: Sequence[str], ou
         encoding="utf-8")
     stop = StopFlag().install()
     system = System(config_args, out, users=None if users is None else credentials.ensure(users),
-                    tls=tls, mesh=cfg.bus.mesh)
+                    tls=tls, mesh=cfg.bus.mesh, realtime=cfg.realtime)
     line = ProgressLine() if progress else None
     error: str | None = None
     try:

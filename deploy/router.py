@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from handarm import log
+from handarm import log, realtime
 from handarm.protocol import acl, credentials, session
 from handarm.signals import StopFlag
 
@@ -27,6 +27,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--mesh", action="store_true",
                    help="the peers that connect here link to each other directly "
                    "(deploy/README.md): never forward between them")
+    p.add_argument("--realtime", type=int, default=0, metavar="PRIORITY",
+                   help="SCHED_FIFO priority of every thread once listening (handarm/"
+                   "realtime.py; default 0: normal scheduling)")
+    p.add_argument("--realtime-required", action="store_true",
+                   help="a refused --realtime is an error (default: a warning)")
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING"))
     p.set_defaults(func=cmd_router)
 
@@ -41,6 +46,7 @@ def secure(users: Path, deployment: str) -> dict[str, Any]:
 def cmd_router(args: argparse.Namespace) -> int:
     extra = {**({} if args.users is None else secure(args.users, args.deployment)),
              **session.tls_options(certificate=args.tls_cert, private_key=args.tls_key)}
+    realtime.check_priority(args.realtime)
     logger = log.setup("router", args.log_level)
     stop = StopFlag().install()
     listen = args.listen or [session.DEFAULT_ROUTER]
@@ -53,6 +59,7 @@ def cmd_router(args: argparse.Namespace) -> int:
                     f"; secured: users of {args.users}, access control of deployment "
                     f"{args.deployment}, default deny", "" if args.tls_cert is None else
                     f"; TLS certificate {args.tls_cert}")
+        realtime.promote(args.realtime, logger, args.realtime_required)
         while not stop.wait(0.2):
             pass
         logger.info("stopping (signal %s)", stop.signal)

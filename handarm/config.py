@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from handarm import realtime
 from handarm.kinematics.contact import Plane
 from handarm.kinematics.solver import SolverParams
 from handarm.protocol import keys
@@ -153,12 +154,27 @@ class Faults:
 
 
 @dataclass(frozen=True)
+class Realtime:
+    """Scheduling of the loop processes (router, emulator, servo_comm, force_acq, kinematics;
+    handarm/realtime.py): every thread at SCHED_FIFO `priority` once start-up is over; 0:
+    normal scheduling. Refused (no permission): a WARNING in the process's log, or with
+    `required` an error that ends it."""
+
+    priority: int = 10
+    required: bool = False
+
+    def __post_init__(self) -> None:
+        realtime.check_priority(self.priority)
+
+
+@dataclass(frozen=True)
 class Config:
     solver: SolverParams = field(default_factory=SolverParams)
     emulator: EmulatorParams = field(default_factory=EmulatorParams)
     supervisor: SupervisorParams = field(default_factory=SupervisorParams)
     bus: Bus = field(default_factory=Bus)
     faults: Faults = field(default_factory=Faults)
+    realtime: Realtime = field(default_factory=Realtime)
     world: World = field(default_factory=World)
     scenarios: Scenarios = field(default_factory=Scenarios)
 

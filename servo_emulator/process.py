@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from handarm import realtime
 from handarm.config import Config
 from handarm.protocol import interposer, keys, session
 from handarm.protocol import messages as msg
@@ -317,6 +318,7 @@ class Emulator:
         def overrun() -> None:  # counted live: every ControllerStatus reports it
             self.overruns += 1
 
+        realtime.promote(self.cfg.realtime.priority, self.log, self.cfg.realtime.required)
         receiver = threading.Thread(target=self._receive_setpoints, args=(stop,),
                                     name="emulator-setpoints", daemon=True)
         receiver.start()

@@ -24,6 +24,7 @@ from typing import Any, Protocol
 
 import zenoh
 
+from handarm import realtime
 from handarm.config import Config
 from handarm.protocol import interposer, keys, session
 from handarm.protocol import messages as msg
@@ -140,6 +141,7 @@ def _serve(role: str, zconfig: zenoh.Config, build: Callable[[zenoh.Session], Bo
         # scanned by the collector: a full collection of them stalled a loop ~100 ms
         gc.collect()
         gc.freeze()
+        realtime.promote(cfg.realtime.priority, log, cfg.realtime.required)  # warm-up done
         token = session.declare_token(zs, keys.key(deployment, keys.stream("proc/{role}/alive"),
                                                    role=role))
         threads = [threading.Thread(target=_loop, args=(f"{role}.{i}", c, stop, failures, log),
