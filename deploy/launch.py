@@ -85,7 +85,7 @@ class System:
     tls: TlsFiles | None = None  # TLS links: the router's certificate and key, the CA
     mesh: bool = False  # bus.mesh: the processes on this host link directly (peers)
     # the router's scheduling (the other processes read theirs from the configuration)
-    realtime: config.Realtime = field(default_factory=lambda: config.Realtime(priority=0))
+    realtime: config.Realtime = field(default_factory=config.Realtime)
     log: logging.Logger = field(default_factory=lambda: logging.getLogger("handarm.launch"))
     processes: dict[str, Process] = field(default_factory=dict)
     exit_codes: dict[str, int] = field(default_factory=dict)

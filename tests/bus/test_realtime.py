@@ -44,13 +44,15 @@ stop.set()
 
 
 def can_promote() -> bool:
+    """Whether this process may use SCHED_FIFO at PRIORITY (tried, then put back)."""
     if not hasattr(os, "sched_setscheduler"):
         return False
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(PRIORITY))
     except PermissionError:
         return False
-    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    os.sched_setscheduler(0, policy, param)
     return True
 
 
