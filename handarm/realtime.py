@@ -11,9 +11,10 @@ normal scheduling: they must never take a CPU from the loop.
 
 Why: with normal scheduling (even at nice -10) a message waits behind whatever else runs on
 its CPU (the recorder, a compiler, a test) for up to a scheduler tick (4 ms here) per hop.
-Measured with the whole system launched, 45 s holds alternated in one invocation: loop latency
-p50/p99/max 1.24 / 1.69 / 2.6 ms at FIFO against 2.16 / 3.81 / 10.5 ms, late cycles 0 against
-20-28 (deploy/README.md, "Real-time scheduling").
+Measured with the whole system launched, 45 s holds against `realtime.priority=0`, alternated
+in one invocation, two rounds: loop latency p50 1.33-1.53 ms against 2.20-2.21 ms, p99
+2.17-2.18 ms against 3.81-4.05 ms, late cycles 4 and 0 against 17 and 6 (deploy/README.md,
+"Real-time scheduling").
 
 Permission: root, CAP_SYS_NICE, or an rtprio limit (`ulimit -r`, /etc/security/limits.conf)
 of at least the priority. Without it the process says so in its log (a WARNING naming what
