@@ -393,11 +393,10 @@ def run(endpoint: str, out_dir: Path, rate_hz: float, duration_s: float, tick_s:
                     raise RuntimeError(f"relay {role}: {e}") from None
         _wait_up(endpoint, procs)
         first = time.monotonic_ns()
-        end = time.monotonic() + duration_s
-        while (left := end - time.monotonic()) > 0:
+        last = first + round(duration_s * 1e9)  # the window: exactly duration_s
+        while (left := last - time.monotonic_ns()) > 0:
             _check_alive(procs)
-            time.sleep(min(left, 0.05))
-        last = time.monotonic_ns()
+            time.sleep(min(left / 1e9, 0.05))
     finally:
         for p in procs.values():  # all at once: each takes about a second to stop
             p.signal(signal.SIGTERM)

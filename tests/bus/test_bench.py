@@ -26,8 +26,9 @@ def test_bench_latency_json(tmp_path: Path) -> None:
     assert 0 < e2e["p50"] <= e2e["p90"] <= e2e["p99"] <= e2e["max"]
     assert 0 < base["p50"] <= base["p99"]
     assert r["ratio"] == pytest.approx(e2e["p50"] / base["p50"])
-    # about one cycle per kinematics period of each run (3 s at 500 Hz), system and baseline
-    assert 300 < e2e["count"] <= 1500 and 300 < base["count"] <= 1500
+    # about one cycle per kinematics period of each run (3 s at 500 Hz), system and baseline;
+    # 1501: a 3 s window of cycles that start with jitter on a 2 ms grid can hold both ends
+    assert 300 < e2e["count"] <= 1501 and 300 < base["count"] <= 1501
     assert set(r["hops"]) == set(base["hops"]) == {"state", "solve", "forward", "deliver"}
     assert base["payload_bytes"]["sys/state"] > base["payload_bytes"]["ctrl/puma/setpoint"]
     assert set(r["processes"].values()) == {0}
