@@ -46,11 +46,12 @@ from handarm.sim.cli import add_config_options
 from handarm.supervisor.rate import decimation
 from handarm.supervisor.task import Task, to_toml
 
-from . import netns
+from . import netns, stalls
 from .injector import Injector
-from .judge import Mark, Result, judge_run, text
+from .judge import STALLS, Mark, Result, judge_run, text
 from .launch import LaunchError, System, check_timing, compile_kernels, timing_overrides
 from .operator import Operator, client_config
+from .processes import Process
 
 OVERRIDES = ("emulator.held_object=false", "faults.enabled=true")
 SETPOINTS = "ctrl/{controller}/setpoint"
@@ -613,7 +614,7 @@ def cmd_faults(args: argparse.Namespace) -> int:
     if args.judge is not None:
         results = judge_run(args.judge)
         print(json.dumps({"scenarios": [asdict(r) for r in results]}, indent=2) if args.json
-              else text(results))
+              else _text(results, args.judge))
         return 0 if results and all(r.passed for r in results) else 1
     names = _names(args)
     if args.soak is not None and not args.soak > 0:
@@ -633,11 +634,18 @@ def cmd_faults(args: argparse.Namespace) -> int:
         print(json.dumps({"scenarios": [asdict(r) for r in results], "error": error,
                           "out": str(out)}, indent=2))
     else:
-        print(text(results))
+        print(_text(results, out))
         print(f"recording and logs: {out}")
     if error:
         print(f"handarm faults: {error}", file=sys.stderr)
     return 0 if results and all(r.passed for r in results) and not error else 1
+
+
+def _text(results: list[Result], out: Path) -> str:
+    """The results' table, then the CPU probes' (if the run had them)."""
+    probes = stalls.read_all(out / STALLS) if (out / STALLS).is_dir() else []
+    return text(results) + ("\n\nCPU probes through the run:\n" + stalls.text(probes)
+                            if probes else "")
 
 
 def _names(args: argparse.Namespace) -> list[str]:
@@ -677,9 +685,12 @@ def run_faults(names: list[str], config_path: Path | None, overrides: list[str],
     marks: list[Mark] = []
     unexpected: list[str] = []
     error: str | None = None
+    probes: list[Process] = []
     try:
         for host in system.hosts.values():
             host.create()
+        # through the whole run, at normal scheduling: a probe must not take a loop's CPU
+        probes = stalls.start(out / STALLS, out / "logs", priority=0)
         compile_kernels(cfg, system.log)
         system.start(cfg.bus.deployment)
         with session.open_session(system.session_config()) as zs, \
@@ -717,6 +728,8 @@ def run_faults(names: list[str], config_path: Path | None, overrides: list[str],
         system.stop()
         for host in system.hosts.values():
             host.remove()
+        if problems := stalls.stop(probes):
+            error = "; ".join(filter(None, [error, *problems]))
     if system.cpu_percent:  # the processes not restarted by a scenario
         system.log.info("CPU %% of a core while running: %s", ", ".join(
             f"{k} {v:.0f}" for k, v in system.cpu_percent.items()))
@@ -732,5 +745,7 @@ def run_faults(names: list[str], config_path: Path | None, overrides: list[str],
     results = judge_run(out)
     (out / "faults.json").write_text(json.dumps(
         {"scenarios": [asdict(r) for r in results], "error": error,
-         "cpu_percent": system.cpu_percent}, indent=2) + "\n", encoding="utf-8")
+         "cpu_percent": system.cpu_percent,
+         "stalls": stalls.to_json(stalls.read_all(out / STALLS)) if not problems else None},
+        indent=2) + "\n", encoding="utf-8")
     return results, error

@@ -6,8 +6,9 @@ read once (`read_windows`) and each window judged (`judge`): whether a fault was
 how fast, in ms from the injection and in servo ticks from the scenario's reference event;
 the largest joint-limit excess of the true joint positions; commands wrongly applied
 (applied while holding, out of order, twice, or older than the controllers' max age: must be
-0); the braking and drift of a safe hold; messages the recorder lost. `judge_run` judges a
-finished run again (`handarm faults --judge DIR`).
+0); the braking and drift of a safe hold; messages the recorder lost. Where no fault may be
+detected, the CPU probes' stalls (stalls.py) say whether the host left a vCPU unrun just
+before a false fault. `judge_run` judges a finished run again (`handarm faults --judge DIR`).
 """
 
 from __future__ import annotations
@@ -28,10 +29,12 @@ from handarm.console import table
 from handarm.kinematics import models
 from handarm.protocol import messages as msg
 
-from . import recording
+from . import recording, stalls
 
 HEADER_KEYS = {"t_ns", "seq", "sender", "epoch"}
 Event = dict[str, Any]  # a recorded message (its tick and t_ns)
+STALLS = "stalls"  # the run's directory of the CPU probes' files (stalls.py)
+DETAIL_CHARS = 600  # a result's detail is cut there (a soak's false faults can be many)
 
 
 @dataclass
@@ -302,8 +305,7 @@ def _longest_gap(w: Window, cfg: config.Config) -> str:
     ms = cfg.emulator.tick_s * 1e3
     longest = max(gaps, default=0)
     p999 = float(np.percentile(gaps, 99.9)) if gaps else 0.0
-    holds = sum(1 for a, b in itertools.pairwise(w.system)
-                if b["mode"] == "SAFE_HOLD" and a["mode"] != "SAFE_HOLD")
+    holds = len(_holds(w))
     age = ""
     if ages:
         p = np.percentile(ages, [50, 99, 99.9]) / 1e6
@@ -314,7 +316,37 @@ def _longest_gap(w: Window, cfg: config.Config) -> str:
            f"{len(gaps)} set-points){age}; {holds} safe holds"
 
 
-def judge(mark: Mark, w: Window, cfg: config.Config) -> Result:
+def _holds(w: Window) -> list[int]:
+    """When the system went into safe hold (each time), by sys/status."""
+    return [b["t_ns"] for a, b in itertools.pairwise([{"mode": ""}, *w.system])
+            if b["mode"] == "SAFE_HOLD" and a["mode"] != "SAFE_HOLD"]
+
+
+def _stalls_seen(mark: Mark, w: Window, probes: list[stalls.Summary],
+                 cfg: config.Config) -> list[str]:
+    """What the CPU probes saw in a window where no fault may be detected: the stalls, and
+    for each false fault the host stalls of the two watchdog periods before it."""
+    inside = [s for p in probes for s in p.stalls if mark.t0_ns <= s.t_ns <= mark.t1_ns]
+    out = []
+    for kind in ("host", "guest"):
+        these = [s for s in inside if s.kind == kind]
+        longest = max(these, key=lambda s: s.late_ns, default=None)
+        out.append(f"{kind} stalls {len(these)}" + ("" if longest is None else
+                   f" (longest {longest.late_ns / 1e6:.1f} ms, cpu{longest.cpu})"))
+    window = round(2 * cfg.emulator.watchdog_s * 1e9)
+    for t in _holds(w):
+        before = stalls.before(probes, t, window)
+        out.append(f"false fault at +{(t - mark.t0_ns) / 1e9:.1f} s: " + (", ".join(
+            f"after the host stalled cpu{s.cpu} {s.late_ns / 1e6:.1f} ms "
+            f"({(t - s.end_ns) / 1e6:.1f} ms before)" for s in before) or
+            "no host stall before it"))
+    threshold = probes[0].threshold_ns / 1e6
+    return [f"CPU probes (wakes over {threshold:g} ms late): " + "; ".join(out)]
+
+
+def judge(mark: Mark, w: Window, cfg: config.Config,
+          probes: list[stalls.Summary] | None = None) -> Result:
+    """`probes`: the CPU stall probes' summaries of the run (stalls.py), if it had them."""
     t_hold, fault, hold = _first_hold(w, mark.inject_ns)
     detected = t_hold is not None
     detection_ms = None if t_hold is None else (t_hold - mark.inject_ns) / 1e6
@@ -354,6 +386,8 @@ def judge(mark: Mark, w: Window, cfg: config.Config) -> Result:
         problems += _hold_checks(w, hold, cfg)
     if mark.name == "no fault":
         details.append(_longest_gap(w, cfg))
+    if mark.expect is None and probes:
+        details += _stalls_seen(mark, w, probes, cfg)
     excess = _limit_excess(w)
     if excess > 0:
         problems.append(f"joint limit exceeded by {excess:.4f} rad")
@@ -361,7 +395,7 @@ def judge(mark: Mark, w: Window, cfg: config.Config) -> Result:
         details.append(fault)
     return Result(mark.name, mark.injected, detected, detection_ms, excess, wrong,
                   _lost(w, mark.faulted),
-                  not problems and wrong == 0, "; ".join(problems + details)[:300])
+                  not problems and wrong == 0, "; ".join(problems + details)[:DETAIL_CHARS])
 
 
 def judge_run(out: Path) -> list[Result]:
@@ -374,11 +408,19 @@ def judge_run(out: Path) -> list[Result]:
                       saved["overrides"])
     marks = sorted((Mark(**m) for m in saved["marks"]), key=lambda m: m.t0_ns)
     windows = read_windows(out / "recording.mcap", marks)
-    results = [judge(m, w, cfg) for m, w in zip(marks, windows, strict=True)]
+    probes, unreadable = [], ""
+    try:
+        probes = stalls.read_all(out / STALLS)
+    except ValueError as e:  # judged without them, and said so
+        unreadable = f"CPU probes not read: {e}"
+    results = [judge(m, w, cfg, probes) for m, w in zip(marks, windows, strict=True)]
+    for m, r in zip(marks, results, strict=True):
+        if unreadable and m.expect is None:
+            r.detail = f"{unreadable}; {r.detail}"[:DETAIL_CHARS]
     unexpected = saved.get("unexpected", [])
     results.append(Result("between scenarios", "nothing (setting up each scenario)",
                           bool(unexpected), None, 0.0, 0, 0, not unexpected,
-                          "; ".join(f"false fault: {f}" for f in unexpected)[:300]))
+                          "; ".join(f"false fault: {f}" for f in unexpected)[:DETAIL_CHARS]))
     return results
 
 

@@ -35,6 +35,8 @@ COMMANDS = {
     "router": ("handarm.deploy.router", "a Zenoh router for the processes to meet at"),
     "record": ("handarm.deploy.recorder", "every message of a deployment into an MCAP file"),
     "relay": ("handarm.deploy.baseline", "a pure relay of the latency baseline"),
+    "stalls": ("handarm.deploy.stalls", "how long each CPU goes without running (host vs "
+               "guest stalls)"),
 }
 BENCHES = {
     "solver": ("handarm.sim.bench", "one full solver step, per model"),

@@ -11,6 +11,7 @@ cycles); the criteria follow the configuration, so they hold at the benchmark's 
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import pytest
@@ -145,3 +146,10 @@ def test_faults_json_judges_the_run_again_with_the_issues_fields(
                           "passed"}
         assert s["passed"] is run[s["name"]].passed
         assert s["detection_ms"] == run[s["name"]].detection_ms
+
+
+def test_the_cpu_probes_ran_through_the_run(run: dict[str, judge.Result], out: Path) -> None:
+    cpus = json.loads((out / "faults.json").read_text(encoding="utf-8"))["stalls"]["cpus"]
+    assert [c["cpu"] for c in cpus] == sorted(os.sched_getaffinity(0))
+    assert all(c["wakes"] > 10_000 for c in cpus), cpus  # minutes at 2 ms: far more
+    assert "CPU probes (wakes over 4 ms late): host stalls " in run["no fault"].detail
