@@ -689,8 +689,7 @@ def run_faults(names: list[str], config_path: Path | None, overrides: list[str],
     try:
         for host in system.hosts.values():
             host.create()
-        # through the whole run, at normal scheduling: a probe must not take a loop's CPU
-        probes = stalls.start(out / STALLS, out / "logs", priority=0)
+        probes = stalls.start(out / STALLS, out / "logs", stalls.BESIDE_THE_LOOPS)  # all along
         compile_kernels(cfg, system.log)
         system.start(cfg.bus.deployment)
         with session.open_session(system.session_config()) as zs, \

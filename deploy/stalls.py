@@ -4,25 +4,26 @@ A 20 ms watchdog assumes that the loop's CPUs run. On a virtual machine they may
 can leave a vCPU unrun for 10-20 ms (deploy/README.md, "What is left: the host"), and every
 thread on it waits, the loop's included. The probe measures those stalls and tells them
 apart from the guest's own. There is one probe process per CPU, pinned to it at SCHED_FIFO
-priority 98, above the loops. Like cyclictest, it wakes every `period` on an absolute
-deadline and measures how late it woke. A wake later than `threshold` is a stall. Its kind
-comes from the probe's run-queue delay over that wake (/proc/thread-self/schedstat, second
-field):
+(priority 98 by default; `handarm faults` runs them at BESIDE_THE_LOOPS). Like cyclictest,
+it wakes every `period` on an absolute deadline and measures how late it woke. A wake later
+than `threshold` is a stall. Its kind comes from the probe's run-queue delay over that wake
+(/proc/thread-self/schedstat, second field):
 
 - **host**: the thread ran as soon as it was woken (run delay under half the lateness). So
   the timer could not fire on time: the vCPU was not running (or, rarely, the guest kernel
   ran that long with interrupts off, or the probe itself was stopped);
 - **guest**: the thread was woken on time and waited on the run queue. Something in the
-  guest held the CPU: a kernel thread (the kernel here does not preempt itself) or a task at
-  priority 99.
+  guest held the CPU: a kernel thread (the kernel here does not preempt itself) or a task of
+  a higher priority (beside the system, at BESIDE_THE_LOOPS: the loops too).
 
 A probe costs about 2 % of its CPU at the default 2 ms period (1 % at 5 ms, 4 % at 1 ms:
 CPU time of 20 s runs less the start-up's; a vCPU's wake from idle costs a VM exit or two).
 
-Each probe writes its stalls as JSON lines as they happen, on the monotonic clock the
-recording uses (`stalls-cpuN.jsonl`). On exit it adds a summary line: wakes, and the
-lateness percentiles from a 10 us histogram. `handarm faults` runs the probes through its
-scenarios, and its judge names the host stalls that came just before a false fault.
+On exit (SIGTERM, or its --duration) each probe writes its stalls as JSON lines, on the
+monotonic clock the recording uses (`stalls-cpuN.jsonl`), and a summary line: what it
+watched, its wakes, and the lateness percentiles from a 10 us histogram. `handarm faults`
+runs the probes through its scenarios, and its judge names the host stalls that came just
+before a false fault.
 """
 
 from __future__ import annotations
@@ -44,6 +45,13 @@ from handarm.signals import StopFlag
 
 from .processes import Process
 
+# The probes' priority beside a running system: above every normal task (a probe at normal
+# scheduling waited behind the recorder and the tools: 1,191 "guest" stalls in a minute),
+# below the loops (FIFO 10), so that a probe never takes a loop's CPU. At 98 they did: the
+# fault suite failed in 3 of 3 runs (the recorder starved, and the bus held behind it), and
+# passed in 3 of 3 with the probes off the loops' way.
+BESIDE_THE_LOOPS = 1
+DURATION_S = 60.0
 PERIOD_MS = 2.0
 THRESHOLD_MS = 4.0
 BIN_NS = 10_000  # the lateness histogram's bins ...
@@ -78,7 +86,9 @@ class Summary:
     cpu: int
     period_ns: int
     threshold_ns: int
-    priority: int  # 0: refused real-time scheduling (the lateness includes the guest's)
+    priority: int  # SCHED_FIFO; 0: normal scheduling (asked for, or refused)
+    t0_ns: int  # what it watched (monotonic clock)
+    t1_ns: int
     wakes: int
     late_us: dict[str, float]  # p50, p99, p99.9, max
     stalls: list[Stall]
@@ -106,9 +116,10 @@ def _percentiles_us(hist: Sequence[int], max_ns: int) -> dict[str, float]:
 
 def probe(cpu: int, period_ns: int, threshold_ns: int, priority: int, out: Path,
           stop: StopFlag, until_ns: int | None = None) -> Summary:
-    """Run CPU `cpu`'s probe until `stop` (or the monotonic `until_ns`): its stalls go to
-    `out` as they happen, then its summary line. No other Python thread may run in the
-    process (the interpreter's lock would couple the probe to that thread's CPU)."""
+    """Run CPU `cpu`'s probe until `stop` (or the monotonic `until_ns`), then write its
+    stalls and its summary to `out`. The loop does no I/O (a write can block on the disk,
+    which would pass for a stall). No other Python thread may run in the process (the
+    interpreter's lock would couple the probe to that thread's CPU)."""
     if period_ns <= 0 or threshold_ns <= 0:
         raise ValueError(f"period {period_ns} ns, threshold {threshold_ns} ns: must be > 0")
     os.sched_setaffinity(0, {cpu})
@@ -117,33 +128,33 @@ def probe(cpu: int, period_ns: int, threshold_ns: int, priority: int, out: Path,
     wakes = max_late = 0
     fd = os.open("/proc/thread-self/schedstat", os.O_RDONLY)
     try:
-        with out.open("w", encoding="utf-8") as f:
-            run_delay = int(os.pread(fd, 128, 0).split()[1])
-            deadline = time.monotonic_ns() + period_ns
-            while not stop.is_set() and (until_ns is None or deadline < until_ns):
+        run_delay = int(os.pread(fd, 128, 0).split()[1])
+        t0 = time.monotonic_ns()
+        deadline = t0 + period_ns
+        while not stop.is_set() and (until_ns is None or deadline < until_ns):
+            now = time.monotonic_ns()
+            if deadline > now:
+                time.sleep((deadline - now) * 1e-9)
                 now = time.monotonic_ns()
-                if deadline > now:
-                    time.sleep((deadline - now) * 1e-9)
-                    now = time.monotonic_ns()
-                late = now - deadline
-                delay = int(os.pread(fd, 128, 0).split()[1])
-                wakes += 1
-                hist[min(late // BIN_NS, BINS - 1)] += 1
-                max_late = max(max_late, late)
-                if late > threshold_ns:
-                    s = Stall(cpu, deadline, late, delay - run_delay)
-                    stalls.append(s)
-                    f.write(json.dumps({"stall": asdict(s)}) + "\n")
-                    f.flush()
-                run_delay = delay
-                # the next deadline on the grid; after a stall, from now (no burst of wakes)
-                deadline = deadline + period_ns if late < period_ns else now + period_ns
-            summary = Summary(cpu, period_ns, threshold_ns, priority, wakes,
-                              _percentiles_us(hist, max_late), stalls)
-            f.write(json.dumps({"summary": {k: v for k, v in asdict(summary).items()
-                                            if k != "stalls"}}) + "\n")
+            late = now - deadline
+            delay = int(os.pread(fd, 128, 0).split()[1])
+            wakes += 1
+            hist[min(late // BIN_NS, BINS - 1)] += 1
+            max_late = max(max_late, late)
+            if late > threshold_ns:
+                stalls.append(Stall(cpu, deadline, late, delay - run_delay))
+            run_delay = delay
+            # the next deadline on the grid; after a stall, from now (no burst of wakes)
+            deadline = deadline + period_ns if late < period_ns else now + period_ns
     finally:
         os.close(fd)
+    summary = Summary(cpu, period_ns, threshold_ns, priority, t0, time.monotonic_ns(), wakes,
+                      _percentiles_us(hist, max_late), stalls)
+    part = out.with_name(out.name + ".part")  # a reader never sees half a file
+    part.write_text("".join(json.dumps({"stall": asdict(x)}) + "\n" for x in stalls) +
+                    json.dumps({"summary": {k: v for k, v in asdict(summary).items()
+                                            if k != "stalls"}}) + "\n", encoding="utf-8")
+    part.replace(out)
     return summary
 
 
@@ -223,8 +234,8 @@ def stop(procs: Iterable[Process]) -> list[str]:
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("stalls", help="how long each CPU goes without running (a probe per "
                        "CPU: host vs guest stalls)", description=__doc__.split("\n\n")[0])
-    p.add_argument("--duration", type=float, default=60.0, metavar="S",
-                   help="how long (default %(default)g s)")
+    p.add_argument("--duration", type=float, metavar="S",
+                   help=f"how long (default {DURATION_S:g} s; with --cpu: until SIGTERM)")
     p.add_argument("--period-ms", type=float, default=PERIOD_MS, metavar="MS",
                    help="the probes' wake period (default %(default)g)")
     p.add_argument("--threshold-ms", type=float, default=THRESHOLD_MS, metavar="MS",
@@ -242,7 +253,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_stalls(args: argparse.Namespace) -> int:
-    if not args.duration > 0:
+    if args.cpu is None and args.duration is None:
+        args.duration = DURATION_S
+    if args.duration is not None and not args.duration > 0:
         raise ValueError(f"--duration must be > 0, got {args.duration}")
     if not 0 < args.period_ms < args.threshold_ms:
         raise ValueError(f"--period-ms {args.period_ms:g} and --threshold-ms "
@@ -281,7 +294,7 @@ def _one_probe(args: argparse.Namespace) -> int:
     logger = log.setup(f"stalls.cpu{args.cpu}", args.log_level)
     stop_flag = StopFlag().install()
     priority = args.priority if realtime.promote(args.priority, logger) else 0
-    until = time.monotonic_ns() + round(args.duration * 1e9)
+    until = None if args.duration is None else time.monotonic_ns() + round(args.duration * 1e9)
     s = probe(args.cpu, round(args.period_ms * 1e6), round(args.threshold_ms * 1e6),
               priority, args.out / f"stalls-cpu{args.cpu}.jsonl", stop_flag, until)
     logger.info("%d wakes, late p50 %.0f, p99.9 %.0f, max %.0f us; %d host and %d guest "

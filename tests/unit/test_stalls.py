@@ -39,9 +39,9 @@ def test_percentiles_come_from_the_histogram_and_max_is_exact() -> None:
     assert BIN_NS * BINS == 100 * MS
 
 
-def _summary(cpu: int, *found: Stall) -> Summary:
-    return Summary(cpu, 2 * MS, 4 * MS, 98, 1000, {"p50": 60.0, "p99": 100.0, "p99.9": 200.0,
-                                                   "max": 1000.0}, list(found))
+def _summary(cpu: int, *found: Stall, t0_ns: int = 0, t1_ns: int = 10**12) -> Summary:
+    return Summary(cpu, 2 * MS, 4 * MS, 98, t0_ns, t1_ns, 1000, {
+        "p50": 60.0, "p99": 100.0, "p99.9": 200.0, "max": 1000.0}, list(found))
 
 
 def test_a_probe_file_reads_back_and_a_broken_one_is_named(tmp_path: Path) -> None:
@@ -92,3 +92,6 @@ def test_the_judge_names_the_host_stall_before_a_false_fault() -> None:
     far = [_summary(0, Stall(0, hold - 200 * MS, 11 * MS, 0))]
     assert _stalls_seen(mark, w, far, cfg)[0].endswith(
         "false fault at +2.5 s: no host stall before it")
+    short = [_summary(0, t0_ns=t0, t1_ns=t0 + 5_000 * MS)]  # stopped before the window's end
+    assert _stalls_seen(mark, w, short, cfg)[0].endswith(
+        "no host stall before it; the probes did not watch the whole window")
