@@ -601,6 +601,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--partition", action="store_true",
                    help="run the emulator on its own host (a network namespace; needs root) "
                    "and add the partition scenarios")
+    p.add_argument("--no-probes", action="store_true",
+                   help="without the CPU stall probes (handarm stalls; about 2 %% of each CPU)")
     p.add_argument("--insecure", action="store_true",
                    help="an open bus (no logins, no access control; rogue-sessions is skipped)")
     p.add_argument("--out", type=Path, metavar="DIR",
@@ -629,6 +631,7 @@ def cmd_faults(args: argparse.Namespace) -> int:
     results, error = run_faults(names, args.config, args.overrides, out,
                                 secure=not args.insecure, soak_s=args.soak,
                                 cycles=args.cycles, partition=args.partition,
+                                probes=not args.no_probes,
                                 progress=not args.json)
     if args.json:
         print(json.dumps({"scenarios": [asdict(r) for r in results], "error": error,
@@ -664,9 +667,10 @@ def _names(args: argparse.Namespace) -> list[str]:
 
 def run_faults(names: list[str], config_path: Path | None, overrides: list[str], out: Path,
                *, secure: bool = True, soak_s: float | None = None, cycles: int = 20,
-               partition: bool = False, progress: bool = True
+               partition: bool = False, probes: bool = True, progress: bool = True
                ) -> tuple[list[Result], str | None]:
-    """Launch the system, run the scenarios, stop it, judge each from the recording."""
+    """Launch the system, run the scenarios, stop it, judge each from the recording.
+    `probes`: the CPU stall probes (stalls.py) run through it, at BESIDE_THE_LOOPS."""
     base = config.load(config_path, overrides)
     all_overrides = [*OVERRIDES, *timing_overrides(base), *overrides]
     cfg = config.load(config_path, all_overrides)
@@ -685,11 +689,12 @@ def run_faults(names: list[str], config_path: Path | None, overrides: list[str],
     marks: list[Mark] = []
     unexpected: list[str] = []
     error: str | None = None
-    probes: list[Process] = []
+    running: list[Process] = []  # the probes
     try:
         for host in system.hosts.values():
             host.create()
-        probes = stalls.start(out / STALLS, out / "logs", stalls.BESIDE_THE_LOOPS)  # all along
+        if probes:  # from start to end
+            running = stalls.start(out / STALLS, out / "logs", stalls.BESIDE_THE_LOOPS)
         compile_kernels(cfg, system.log)
         system.start(cfg.bus.deployment)
         with session.open_session(system.session_config()) as zs, \
@@ -727,7 +732,7 @@ def run_faults(names: list[str], config_path: Path | None, overrides: list[str],
         system.stop()
         for host in system.hosts.values():
             host.remove()
-        if problems := stalls.stop(probes):
+        if problems := stalls.stop(running):
             error = "; ".join(filter(None, [error, *problems]))
     if system.cpu_percent:  # the processes not restarted by a scenario
         system.log.info("CPU %% of a core while running: %s", ", ".join(
@@ -745,6 +750,7 @@ def run_faults(names: list[str], config_path: Path | None, overrides: list[str],
     (out / "faults.json").write_text(json.dumps(
         {"scenarios": [asdict(r) for r in results], "error": error,
          "cpu_percent": system.cpu_percent,
-         "stalls": stalls.to_json(stalls.read_all(out / STALLS)) if not problems else None},
+         "stalls": stalls.to_json(stalls.read_all(out / STALLS)) if probes and not problems
+         else None},
         indent=2) + "\n", encoding="utf-8")
     return results, error

@@ -340,6 +340,8 @@ def _stalls_seen(mark: Mark, w: Window, probes: list[stalls.Summary],
             f"after the host stalled cpu{s.cpu} {s.late_ns / 1e6:.1f} ms "
             f"({(t - s.end_ns) / 1e6:.1f} ms before)" for s in before) or
             "no host stall before it"))
+    out.append("steal over the probes' run " + ", ".join(
+        f"cpu{p.cpu} {stalls.steal_percent(p):.2f} %" for p in probes))
     if any(p.t0_ns > mark.t0_ns or p.t1_ns < mark.t1_ns for p in probes):
         out.append("the probes did not watch the whole window")
     threshold = probes[0].threshold_ns / 1e6

@@ -89,6 +89,7 @@ class Summary:
     priority: int  # SCHED_FIFO; 0: normal scheduling (asked for, or refused)
     t0_ns: int  # what it watched (monotonic clock)
     t1_ns: int
+    steal_ms: float  # the time the host ran something else on this vCPU, by the kernel's count
     wakes: int
     late_us: dict[str, float]  # p50, p99, p99.9, max
     stalls: list[Stall]
@@ -114,6 +115,15 @@ def _percentiles_us(hist: Sequence[int], max_ns: int) -> dict[str, float]:
     return out
 
 
+def steal_ticks(cpu: int) -> int:
+    """CPU `cpu`'s steal time so far, in clock ticks (/proc/stat: the 8th count of its line)."""
+    with open("/proc/stat", encoding="ascii") as f:
+        for line in f:
+            if line.startswith(f"cpu{cpu} "):
+                return int(line.split()[8])
+    raise ValueError(f"/proc/stat: no line for cpu{cpu}")
+
+
 def probe(cpu: int, period_ns: int, threshold_ns: int, priority: int, out: Path,
           stop: StopFlag, until_ns: int | None = None) -> Summary:
     """Run CPU `cpu`'s probe until `stop` (or the monotonic `until_ns`), then write its
@@ -128,6 +138,7 @@ def probe(cpu: int, period_ns: int, threshold_ns: int, priority: int, out: Path,
     wakes = max_late = 0
     fd = os.open("/proc/thread-self/schedstat", os.O_RDONLY)
     try:
+        steal0 = steal_ticks(cpu)
         run_delay = int(os.pread(fd, 128, 0).split()[1])
         t0 = time.monotonic_ns()
         deadline = t0 + period_ns
@@ -148,8 +159,9 @@ def probe(cpu: int, period_ns: int, threshold_ns: int, priority: int, out: Path,
             deadline = deadline + period_ns if late < period_ns else now + period_ns
     finally:
         os.close(fd)
-    summary = Summary(cpu, period_ns, threshold_ns, priority, t0, time.monotonic_ns(), wakes,
-                      _percentiles_us(hist, max_late), stalls)
+    steal_ms = (steal_ticks(cpu) - steal0) * 1e3 / os.sysconf("SC_CLK_TCK")
+    summary = Summary(cpu, period_ns, threshold_ns, priority, t0, time.monotonic_ns(),
+                      steal_ms, wakes, _percentiles_us(hist, max_late), stalls)
     part = out.with_name(out.name + ".part")  # a reader never sees half a file
     part.write_text("".join(json.dumps({"stall": asdict(x)}) + "\n" for x in stalls) +
                     json.dumps({"summary": {k: v for k, v in asdict(summary).items()
@@ -311,6 +323,11 @@ def to_json(summaries: Sequence[Summary]) -> dict[str, Any]:
                          for kind in ("host", "guest")}} for s in summaries]}
 
 
+def steal_percent(s: Summary) -> float:
+    """The host's share of the CPU over the probe's run, in %."""
+    return 100.0 * s.steal_ms / max((s.t1_ns - s.t0_ns) / 1e6, 1e-9)
+
+
 def longest_ms(stalls: Sequence[Stall]) -> float:
     return max((s.late_ns for s in stalls), default=0) / 1e6
 
@@ -318,13 +335,16 @@ def longest_ms(stalls: Sequence[Stall]) -> float:
 def text(summaries: Sequence[Summary]) -> str:
     if not summaries:
         return "no probe ran"
-    rows = [[f"cpu{s.cpu}", s.wakes, f"{s.late_us['p50']:.0f}", f"{s.late_us['p99']:.0f}",
+    rows = [[f"cpu{s.cpu}", f"{(s.t1_ns - s.t0_ns) / 1e9:.0f}",
+             f"{steal_percent(s):.2f}",
+             s.wakes, f"{s.late_us['p50']:.0f}", f"{s.late_us['p99']:.0f}",
              f"{s.late_us['p99.9']:.0f}", f"{s.late_us['max']:.0f}",
              len(s.of_kind("host")), f"{longest_ms(s.of_kind('host')):.1f}",
              len(s.of_kind("guest")), f"{longest_ms(s.of_kind('guest')):.1f}",
              f"FIFO {s.priority}" if s.priority else "normal"] for s in summaries]
     threshold = summaries[0].threshold_ns / 1e6
-    return table(["cpu", "wakes", "late p50 us", "p99", "p99.9", "max", "host stalls",
-                  "longest ms", "guest stalls", "longest ms", "probe"], rows) + \
+    return table(["cpu", "s", "steal %", "wakes", "late p50 us", "p99", "p99.9", "max",
+                  "host stalls", "longest ms", "guest stalls", "longest ms", "probe"], rows) + \
         f"\nstalls: wakes over {threshold:g} ms late; host: the vCPU did not run; guest: " \
-        "something in the guest held the CPU"
+        "something in the guest held the CPU; steal: the kernel's count of the time the host " \
+        "ran something else on the vCPU"

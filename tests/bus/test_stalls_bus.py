@@ -42,6 +42,8 @@ def test_one_probe_per_cpu_wakes_on_its_period(tmp_path: Path,
         assert 500 <= c["wakes"] <= 1000, c  # 2 s at 2 ms; stalls start the grid again
         late = c["late_us"]
         assert 0 < late["p50"] <= late["p99"] <= late["p99.9"] <= late["max"] + 10.0, c
+        assert 1.9e9 <= c["t1_ns"] - c["t0_ns"] <= 2.5e9, c
+        assert 0.0 <= c["steal_ms"] <= 2000.0, c  # the host's share of those 2 s
         assert c["host"]["count"] + c["guest"]["count"] == sum(
             1 for line in (tmp_path / f"stalls-cpu{c['cpu']}.jsonl").read_text().splitlines()
             if "stall" in json.loads(line))
@@ -49,7 +51,8 @@ def test_one_probe_per_cpu_wakes_on_its_period(tmp_path: Path,
 
 
 @pytest.mark.parametrize("args", [["--period-ms", "4"], ["--period-ms", "0"],
-                                  ["--duration", "-1"], ["--cpu", "4096", "--out", "."]])
+                                  ["--duration", "-1"], ["--cpu", "4096", "--out", "."],
+                                  ["--priority", "99"]])
 def test_bad_arguments_are_refused(args: list[str], capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["stalls", *args]) == 2
     assert "handarm: error:" in capsys.readouterr().err

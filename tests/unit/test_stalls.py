@@ -40,7 +40,8 @@ def test_percentiles_come_from_the_histogram_and_max_is_exact() -> None:
 
 
 def _summary(cpu: int, *found: Stall, t0_ns: int = 0, t1_ns: int = 10**12) -> Summary:
-    return Summary(cpu, 2 * MS, 4 * MS, 98, t0_ns, t1_ns, 1000, {
+    steal_ms = 0.012 * (t1_ns - t0_ns) / MS  # 1.2 %
+    return Summary(cpu, 2 * MS, 4 * MS, 98, t0_ns, t1_ns, steal_ms, 1000, {
         "p50": 60.0, "p99": 100.0, "p99.9": 200.0, "max": 1000.0}, list(found))
 
 
@@ -88,10 +89,12 @@ def test_the_judge_names_the_host_stall_before_a_false_fault() -> None:
     [line] = _stalls_seen(mark, w, probes, cfg)
     assert line == ("CPU probes (wakes over 4 ms late): host stalls 1 (longest 11.2 ms, cpu0); "
                     "guest stalls 1 (longest 6.0 ms, cpu1); false fault at +2.5 s: after the "
-                    "host stalled cpu0 11.2 ms (8.8 ms before)")
+                    "host stalled cpu0 11.2 ms (8.8 ms before); steal over the probes' run cpu0 "
+                    "1.20 %, cpu1 1.20 %")
     far = [_summary(0, Stall(0, hold - 200 * MS, 11 * MS, 0))]
     assert _stalls_seen(mark, w, far, cfg)[0].endswith(
-        "false fault at +2.5 s: no host stall before it")
+        "false fault at +2.5 s: no host stall before it; steal over the probes' run cpu0 1.20 %")
     short = [_summary(0, t0_ns=t0, t1_ns=t0 + 5_000 * MS)]  # stopped before the window's end
     assert _stalls_seen(mark, w, short, cfg)[0].endswith(
-        "no host stall before it; the probes did not watch the whole window")
+        "no host stall before it; steal over the probes' run cpu0 1.20 %; the probes did not "
+        "watch the whole window")
