@@ -47,9 +47,9 @@ from .processes import Process
 
 # The probes' priority beside a running system: above every normal task (a probe at normal
 # scheduling waited behind the recorder and the tools: 1,191 "guest" stalls in a minute),
-# below the loops (FIFO 10), so that a probe never takes a loop's CPU. At 98 they did: the
-# fault suite failed in 3 of 3 runs (the recorder starved, and the bus held behind it), and
-# passed in 3 of 3 with the probes off the loops' way.
+# below the loops (FIFO 10), so that a probe never takes a loop's CPU. At 98 they did (each
+# wake preempts a loop thread): the fault suite failed in 3 of 3 runs (the recorder fell
+# behind, and the bus held behind it); it passed in 3 of 3 at normal scheduling, 2 of 2 at 1.
 BESIDE_THE_LOOPS = 1
 DURATION_S = 60.0
 PERIOD_MS = 2.0
