@@ -57,7 +57,6 @@ THRESHOLD_MS = 4.0
 BIN_NS = 10_000  # the lateness histogram's bins ...
 BINS = 10_000  # ... up to 100 ms; later wakes go in the last bin (their stall lines are exact)
 PERCENTILES = (50.0, 99.0, 99.9)
-START_TIMEOUT_S = 10.0
 
 
 @dataclass(frozen=True)
@@ -208,15 +207,14 @@ def before(summaries: Iterable[Summary], t_ns: int, window_ns: int) -> list[Stal
 
 def start(directory: Path, logs: Path, priority: int = realtime.PRIORITY_MAX,
           period_ms: float = PERIOD_MS, threshold_ms: float = THRESHOLD_MS,
-          duration_s: float | None = None, cpus: Iterable[int] | None = None
-          ) -> list[Process]:
-    """A probe process per CPU this process may run on (or `cpus`); each writes
+          duration_s: float | None = None) -> list[Process]:
+    """A probe process per CPU this process may run on; each writes
     directory/stalls-cpuN.jsonl, logs to logs/stalls-cpuN.log. Stop them with `stop`."""
     directory.mkdir(parents=True, exist_ok=True)
     logs.mkdir(parents=True, exist_ok=True)
     procs = []
     try:
-        for cpu in sorted(os.sched_getaffinity(0) if cpus is None else cpus):
+        for cpu in sorted(os.sched_getaffinity(0)):
             name = f"stalls-cpu{cpu}"
             (directory / f"{name}.jsonl").unlink(missing_ok=True)  # not an older run's
             args = ["stalls", "--cpu", str(cpu), "--priority", str(priority),
