@@ -646,9 +646,11 @@ def cmd_faults(args: argparse.Namespace) -> int:
 
 def _text(results: list[Result], out: Path) -> str:
     """The results' table, then the CPU probes' (if the run had them)."""
-    probes = stalls.read_all(out / STALLS) if (out / STALLS).is_dir() else []
-    return text(results) + ("\n\nCPU probes through the run:\n" + stalls.text(probes)
-                            if probes else "")
+    try:
+        probes = stalls.text(stalls.read_all(out / STALLS)) if (out / STALLS).is_dir() else ""
+    except ValueError as e:  # the results still print
+        probes = f"not read: {e}"
+    return text(results) + (f"\n\nCPU probes through the run:\n{probes}" if probes else "")
 
 
 def _names(args: argparse.Namespace) -> list[str]:
