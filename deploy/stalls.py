@@ -186,7 +186,10 @@ def read(path: Path) -> Summary:
             raise ValueError(f"{path}:{n}: not a probe's line ({e})") from None
     if summary is None:
         raise ValueError(f"{path}: no summary line: the probe did not finish")
-    return Summary(**summary, stalls=stalls)
+    try:
+        return Summary(**summary, stalls=stalls)
+    except TypeError as e:
+        raise ValueError(f"{path}: not a probe's summary ({e})") from None
 
 
 def read_all(directory: Path) -> list[Summary]:

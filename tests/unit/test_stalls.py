@@ -59,6 +59,9 @@ def test_a_probe_file_reads_back_and_a_broken_one_is_named(tmp_path: Path) -> No
     path.write_text('{"stall": {"cpu": 1}}\n', encoding="utf-8")
     with pytest.raises(ValueError, match=r"stalls-cpu1.jsonl:1: not a probe's line"):
         stalls.read(path)
+    path.write_text('{"summary": {"cpu": 1}}\n', encoding="utf-8")  # an older probe's
+    with pytest.raises(ValueError, match="not a probe's summary"):
+        stalls.read(path)
     path.write_text("[1, 2]\n", encoding="utf-8")
     with pytest.raises(ValueError, match="not a probe's line"):
         stalls.read(path)
