@@ -92,7 +92,8 @@ class FaultRun:
             login = {"user": role,
                      "password": password or credentials.password(users, role)}
         zc = session.make_config("client", [self.system.endpoint], **login,
-                                 connect_timeout_ms=2000)
+                                 connect_timeout_ms=2000,
+                                 observer=role if role in keys.OBSERVER_ROLES else None)
         with session.open_session(zc) as zs:
             yield zs
 

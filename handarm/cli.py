@@ -42,6 +42,8 @@ BENCHES = {
     "solver": ("handarm.sim.bench", "one full solver step, per model"),
     "emulator": ("handarm.servo_emulator.bench", "the emulated hardware in real time"),
     "latency": ("handarm.deploy.bench", "the control loop's latency against a pure relay"),
+    "observer": ("handarm.deploy.observer_bench", "a BLOCK stream's latency while the "
+                 "recorder is stopped"),
 }
 
 

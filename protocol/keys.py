@@ -81,6 +81,9 @@ class Stream:
 
 HW_READERS = ("servo_comm", "recorder")
 HARDWARE_ROLES = ("emulator", "servo_comm", "force_acq", "kinematics")
+# The roles that watch and steer but run no loop: the bus must never wait for them
+# (session.open_session gives them a zid that every session sends to without blocking).
+OBSERVER_ROLES = ("recorder", "operator", "monitor", "injector")
 STREAMS: tuple[Stream, ...] = (
     Stream("ctrl/{controller}/state", msg.CONTROLLER_STATE, "emulator", HW_READERS,
            "set-point period (1 ms; 4 ms at the 250 Hz kinematics rate), and on a mode change",

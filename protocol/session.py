@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import time
 from collections.abc import Iterator, MutableMapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -21,7 +22,7 @@ from typing import Any
 import zenoh
 
 from . import credentials, interposer
-from .keys import QoS, Stream
+from .keys import OBSERVER_ROLES, ROLES, QoS, Stream
 
 MODES = ("peer", "client", "router")
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"  # where clients connect unless told otherwise
@@ -39,6 +40,52 @@ LINK_CONFIG = {**{f"transport/link/tx/queue/size/{p}": 16 for p in (
     # (a 70 KB flood at 1 kHz saturated the router and tripped the watchdog); zenoh drops a
     # fragmented message above this at the receiving link, before any Python sees it
     "transport/link/rx/max_message_size": MAX_MESSAGE_BYTES}
+# Observers never hold the bus. A message of a BLOCK stream (the commands, the statuses, the
+# fault reports) waits, at every hop, for room in the link's queue, and a router's single
+# routing thread waits with it: one session that stopped reading (a recorder starved of CPU, a
+# tool suspended with ^Z) held the router for 5 s (zenoh's block/wait_before_close, then it
+# closed that link), and every loop's messages with it (measured: a subscriber of the
+# system's streams saw nothing for 5.0 s while another was SIGSTOPped 10 s; the stalls of the
+# fault suite, "controller silent 251 ms" then the recorder's link closed). So each observer
+# session (keys.OBSERVER_ROLES) opens with a zid of its role's OBSERVER_SLOTS (open_session
+# takes the first free one: zenoh refuses a zid already connected), and every session of the
+# project (router, mesh peers) sends to those zids as DROP (a zenoh QoS overwrite on egress):
+# an observer that falls behind loses messages (the recorder counts them), the loops never
+# wait for it. The same 10 s stop with the overwrite: that subscriber's latency max 4.6 ms.
+OBSERVER_SLOTS = 16  # concurrent sessions of one observer role on one router
+_ZID_PREFIX = int.from_bytes(b"handarm", "big") << 64  # zids read "68616e6461726d..."
+# an observer zid refused faster than this is taken (tried the next slot); a slower failure
+# (a connect timeout: the router is not there) is the session's failure, not the slot's
+_TAKEN_WITHIN_S = 0.5
+
+
+def observer_zid(role: str, slot: int) -> str:
+    """The zid of slot `slot` of observer role `role` (hex, as zenoh spells a zid)."""
+    if role not in OBSERVER_ROLES:
+        raise ValueError(f"{role!r} is not an observer role (one of {', '.join(OBSERVER_ROLES)})")
+    if not 0 <= slot < OBSERVER_SLOTS:
+        raise ValueError(f"observer slot {slot}: 0-{OBSERVER_SLOTS - 1}")
+    return f"{_ZID_PREFIX | ROLES.index(role) << 16 | slot:x}"
+
+
+def observer_of(zid: str) -> tuple[str, int] | None:
+    """(role, slot) of an observer zid; None for any other."""
+    try:
+        n = int(zid, 16)
+    except ValueError:
+        return None
+    role, slot = n >> 16 & 0xFFFF, n & 0xFFFF
+    if n >> 64 != _ZID_PREFIX >> 64 or n >> 32 & 0xFFFFFFFF or role >= len(ROLES) \
+            or ROLES[role] not in OBSERVER_ROLES or slot >= OBSERVER_SLOTS:
+        return None
+    return ROLES[role], slot
+
+
+OBSERVERS_NEVER_BLOCK = [{
+    "id": "observers-never-block",
+    "zids": [observer_zid(r, s) for r in OBSERVER_ROLES for s in range(OBSERVER_SLOTS)],
+    "messages": ["put", "delete"], "flows": ["egress"],
+    "overwrite": {"congestion_control": "drop"}}]
 PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream", "unixpipe", "serial",
              "vsock")
 # zenoh's threads. By default a process runs up to five tokio runtimes (rx with 2 worker
@@ -81,7 +128,7 @@ def make_config(mode: str = "client", connect: Sequence[str] = (),
                 listen: Sequence[str] = (), *, multicast_scouting: bool = False,
                 gossip: bool = False, user: str | None = None, password: str | None = None,
                 timestamping: bool | None = None, exit_on_failure: bool | None = None,
-                connect_timeout_ms: int | None = None,
+                connect_timeout_ms: int | None = None, observer: str | None = None,
                 extra: dict[str, Any] | None = None) -> zenoh.Config:
     """A zenoh.Config for this project.
 
@@ -94,6 +141,8 @@ def make_config(mode: str = "client", connect: Sequence[str] = (),
       default, on for routers only).
     - `exit_on_failure`/`connect_timeout_ms`: fail `zenoh.open` when the connect endpoints are
       unreachable (a client does by default, at once; a peer keeps retrying unless set).
+    - `observer`: the session's observer role (keys.OBSERVER_ROLES): it opens with a zid of
+      the role's slots and no session of the project ever waits for it (OBSERVER_SLOTS).
     - `extra`: any other config path -> value (JSON-serialisable), e.g.
       {"transport/link/tx/lease": 500}.
     """
@@ -124,6 +173,9 @@ def make_config(mode: str = "client", connect: Sequence[str] = (),
         put("connect/exit_on_failure", bool(exit_on_failure))
     if connect_timeout_ms is not None:
         put("connect/timeout_ms", int(connect_timeout_ms))
+    if observer is not None:
+        put("id", observer_zid(observer, 0))
+    put("qos/network", OBSERVERS_NEVER_BLOCK)
     for path, value in {**LINK_CONFIG, **(extra or {})}.items():
         put(path, value)
     return conf
@@ -151,13 +203,27 @@ def open_session(config: zenoh.Config) -> Iterator[zenoh.Session]:
     """Open a session and close it on every exit path (exceptions included).
 
     Raises SessionError when zenoh cannot open it (e.g. a client whose router is unreachable:
-    zenoh fails at once with "Unable to connect to any of [...]").
+    zenoh fails at once with "Unable to connect to any of [...]"). An observer's session
+    (make_config's `observer`) takes the first of its role's zids that is free.
     """
-    try:
-        session = zenoh.open(config)
-    except zenoh.ZError as e:
-        where = _describe(config)
-        raise SessionError(f"cannot open the zenoh session ({where}): {e}") from e
+    observer = observer_of(json.loads(config.get_json("id")) or "")
+    slot = 0 if observer is None else observer[1]
+    while True:
+        t0 = time.monotonic()
+        try:
+            session = zenoh.open(config)
+            break
+        except zenoh.ZError as e:
+            if observer is None or slot + 1 == OBSERVER_SLOTS or \
+                    time.monotonic() - t0 > _TAKEN_WITHIN_S:
+                where = _describe(config)
+                tried = "" if observer is None else \
+                    f"; as {observer[0]}, the zids of its slots {observer[1]}-{slot} refused: " \
+                    "taken, or nothing listening"
+                raise SessionError(f"cannot open the zenoh session ({where}{tried}): {e}"
+                                   ) from e
+            slot += 1  # that zid is connected already (or the router refused at once)
+            config.insert_json5("id", json.dumps(observer_zid(observer[0], slot)))
     try:
         yield session
     finally:
@@ -289,4 +355,6 @@ def config_from_args(args: argparse.Namespace, role: str | None = None, **kwargs
         kwargs = {**peer, **kwargs, "extra": {**peer["extra"], **kwargs.get("extra", {})}}
     if args.tls_ca is not None:
         kwargs["extra"] = {**kwargs.get("extra", {}), **tls_options(root_ca=args.tls_ca)}
+    if role in OBSERVER_ROLES:
+        kwargs.setdefault("observer", role)
     return make_config(args.mode, connect, args.listen or [], **kwargs)

@@ -148,6 +148,14 @@ subscribers receive through the stream's channel: `ring` keeps only the newest `
 `depth` waiting (drain it promptly: a full fifo stalls the session's whole reception).
 Reliability is Zenoh's default (reliable). Receive with a blocking `recv()` on the loop thread;
 do not busy-poll `try_recv()`.
+
+Observers never hold the bus. The sessions of the roles that run no loop (recorder, operator,
+monitor, injector) open with a zid of their role (`session.observer_zid`: 16 slots per role,
+the first free one taken), and every session configured by `session.make_config` (the
+router's, the mesh peers') sends to those zids as DROP, whatever the stream's congestion
+control: a BLOCK message would make the router wait for an observer that stopped reading,
+and every loop's messages with it. An observer that falls behind loses messages (the
+recorder counts them as sequence gaps); the loops never wait for it.
 """
 
 CONTROLLERS = """\

@@ -1,5 +1,7 @@
 """`handarm bench latency` end to end: the system, then the baseline relay on the same router.
-The figures are measured, never asserted (CI shares its cores): only their consistency is."""
+The figures are measured, never asserted (CI shares its cores): only their consistency is.
+`handarm bench observer`: the same, plus the behaviour it shows (no stall behind a stopped
+recorder), bounded far above what it measures."""
 
 from __future__ import annotations
 
@@ -36,3 +38,27 @@ def test_bench_latency_json(tmp_path: Path) -> None:
     cpu = r["cpu_percent"]
     assert set(cpu) == set(r["processes"]), cpu
     assert all(0.0 < v <= 100.0 * (os.cpu_count() or 1) + 1.0 for v in cpu.values()), cpu
+
+
+def test_bench_observer_a_stopped_recorder_never_holds_the_bus(tmp_path: Path) -> None:
+    """Every stamp (a BLOCK stream) reaches the loop's stand-in while the recorder is stopped,
+    none late by a stall (a few ms measured; without the observers' rule 5.0 s, and the
+    router closed the recorder's link), and the recorder lost what the router dropped."""
+    out = tmp_path / "bench"
+    proc = subprocess.run([sys.executable, "-m", "handarm.cli", "bench", "observer",
+                           "--duration", "4", "--json", "--out", str(out)],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:] + proc.stdout[-3000:]
+    r = json.loads(proc.stdout)
+    assert r == json.loads((out / "bench.json").read_text()) and r["ok"]
+    base, stopped = r["runs"]
+    assert [base["recorder_stopped_s"], stopped["recorder_stopped_s"]] == [0, 4]
+    for run in r["runs"]:
+        assert run["stamps_lost"] == 0 and run["recorder_exit"] == 0
+        assert 5.5 * 200 < run["stamps"] <= 6 * 200 + 1  # 4 s + 2 x 1 s at 200 Hz
+        lat = run["latency_ms"]
+        assert 0 < lat["p50"] <= lat["p99"] <= lat["max"] < 500, lat
+    assert stopped["p99_ratio"] == pytest.approx(stopped["latency_ms"]["p99"]
+                                                 / base["latency_ms"]["p99"])
+    got = stopped["recorder_received"]  # 16 MB/s for 4 s: far more than its buffers hold
+    assert 0 < got["bulk"] < 0.9 * got["bulk_sent"] and 0 < got["stamps"] < stopped["stamps"]
