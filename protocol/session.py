@@ -54,9 +54,7 @@ LINK_CONFIG = {**{f"transport/link/tx/queue/size/{p}": 16 for p in (
 # wait for it. The same 10 s stop with the overwrite: that subscriber's latency max 4.6 ms.
 OBSERVER_SLOTS = 16  # concurrent sessions of one observer role on one router
 _ZID_PREFIX = int.from_bytes(b"handarm", "big") << 64  # zids read "68616e6461726d..."
-# an observer zid refused faster than this is taken (tried the next slot); a slower failure
-# (a connect timeout: the router is not there) is the session's failure, not the slot's
-_TAKEN_WITHIN_S = 0.5
+RETRY_S = 0.1  # between two rounds of an observer's zids, while its connect timeout lasts
 
 
 def observer_zid(role: str, slot: int) -> str:
@@ -203,31 +201,46 @@ def open_session(config: zenoh.Config) -> Iterator[zenoh.Session]:
     """Open a session and close it on every exit path (exceptions included).
 
     Raises SessionError when zenoh cannot open it (e.g. a client whose router is unreachable:
-    zenoh fails at once with "Unable to connect to any of [...]"). An observer's session
-    (make_config's `observer`) takes the first of its role's zids that is free.
+    zenoh fails at once with "Unable to connect to any of [...]"). An observer's client
+    session (make_config's `observer`) takes the first of its role's zids that is free.
     """
     observer = observer_of(json.loads(config.get_json("id")) or "")
-    slot = 0 if observer is None else observer[1]
-    while True:
-        t0 = time.monotonic()
-        try:
+    try:
+        if observer is not None and json.loads(config.get_json("mode")) == "client":
+            session = _open_observer(config, observer[0])
+        else:
             session = zenoh.open(config)
-            break
-        except zenoh.ZError as e:
-            if observer is None or slot + 1 == OBSERVER_SLOTS or \
-                    time.monotonic() - t0 > _TAKEN_WITHIN_S:
-                where = _describe(config)
-                tried = "" if observer is None else \
-                    f"; as {observer[0]}, the zids of its slots {observer[1]}-{slot} refused: " \
-                    "taken, or nothing listening"
-                raise SessionError(f"cannot open the zenoh session ({where}{tried}): {e}"
-                                   ) from e
-            slot += 1  # that zid is connected already (or the router refused at once)
-            config.insert_json5("id", json.dumps(observer_zid(observer[0], slot)))
+    except zenoh.ZError as e:
+        where = _describe(config)
+        tried = "" if observer is None else \
+            f"; as {observer[0]}, none of its {OBSERVER_SLOTS} zids accepted: all taken, " \
+            "or nothing listening"
+        raise SessionError(f"cannot open the zenoh session ({where}{tried}): {e}") from e
     try:
         yield session
     finally:
         session.close()
+
+
+def _open_observer(config: zenoh.Config, role: str) -> zenoh.Session:
+    """zenoh.open with the first of `role`'s zids the router accepts. One attempt per zid (a
+    zid already connected is refused at once; with a connect timeout zenoh would retry that
+    zid until it ran out), the slots tried again in turn for as long as the config's connect
+    timeout allows; raises the last refusal."""
+    timeout_ms = json.loads(config.get_json("connect/timeout_ms"))
+    patience_s = timeout_ms / 1000 if isinstance(timeout_ms, int) and timeout_ms > 0 else 0.0
+    deadline = time.monotonic() + patience_s
+    config.insert_json5("connect/timeout_ms", "0")
+    while True:
+        for slot in range(OBSERVER_SLOTS):
+            config.insert_json5("id", json.dumps(observer_zid(role, slot)))
+            try:
+                return zenoh.open(config)
+            except zenoh.ZError as e:
+                refused = e
+        if time.monotonic() >= deadline:
+            raise refused
+        time.sleep(RETRY_S)
 
 
 def _describe(config: zenoh.Config) -> str:

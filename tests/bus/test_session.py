@@ -132,11 +132,22 @@ def test_observers_of_one_role_take_free_slots(router: str) -> None:
         assert zid(d) == zs.observer_zid("operator", 0)
     nobody = f"tcp/127.0.0.1:{free_port()}"
     t0 = time.monotonic()
-    with pytest.raises(zs.SessionError, match=r"as operator, the zids of its slots 0-15 "
-                       r"refused: taken, or nothing listening\): Unable to connect"), \
+    with pytest.raises(zs.SessionError, match=r"as operator, none of its 16 zids accepted: "
+                       r"all taken, or nothing listening\): Unable to connect"), \
             zs.open_session(zs.make_config("client", [nobody], observer="operator")):
         pass
     assert time.monotonic() - t0 < 5.0
+    # with a connect timeout, the slots are tried in turn until it runs out (a taken zid
+    # would make zenoh retry that one zid for the whole timeout)
+    with operator() as a, zs.open_session(zs.make_config(
+            "client", [router], observer="operator", connect_timeout_ms=2000)) as b:
+        assert zid(b) == zs.observer_zid("operator", 1)
+    t0 = time.monotonic()
+    with pytest.raises(zs.SessionError, match="none of its 16 zids accepted"), \
+            zs.open_session(zs.make_config("client", [nobody], observer="operator",
+                                           connect_timeout_ms=1000)):
+        pass
+    assert 1.0 <= time.monotonic() - t0 < 6.0
 
 
 def test_a_peer_fails_too_when_asked_to() -> None:
