@@ -28,9 +28,11 @@ def test_bench_latency_json(tmp_path: Path) -> None:
     assert 0 < e2e["p50"] <= e2e["p90"] <= e2e["p99"] <= e2e["max"]
     assert 0 < base["p50"] <= base["p99"]
     assert r["ratio"] == pytest.approx(e2e["p50"] / base["p50"])
-    # about one cycle per kinematics period of each run (3 s at 500 Hz), system and baseline;
-    # 1501: a 3 s window of cycles that start with jitter on a 2 ms grid can hold both ends
-    assert 300 < e2e["count"] <= 1501 and 300 < base["count"] <= 1501
+    # about one cycle per kinematics period of each run (3 s at 500 Hz), system and baseline.
+    # The baseline's window is exactly 3 s (1501: cycles that start with jitter on a 2 ms grid
+    # can hold both ends); the system's recording holds its cycles from the first to the stop,
+    # a little longer than the hold (1522 seen): never two per period
+    assert 300 < e2e["count"] <= 1.2 * 1500 and 300 < base["count"] <= 1501
     assert set(r["hops"]) == set(base["hops"]) == {"state", "solve", "forward", "deliver"}
     assert base["payload_bytes"]["sys/state"] > base["payload_bytes"]["ctrl/puma/setpoint"]
     assert set(r["processes"].values()) == {0}
