@@ -421,6 +421,14 @@ def judge_run(out: Path) -> list[Result]:
     for m, r in zip(marks, results, strict=True):
         if unreadable and m.expect is None:
             r.detail = f"{unreadable}; {r.detail}"[:DETAIL_CHARS]
+    # what the recorder still had queued at its stop and could not write in time: the newest
+    # messages, so the last window's
+    unwritten = recording.stats(out / "recording.mcap")["totals"].get("unwritten", 0)
+    if unwritten and results:
+        last = results[-1]
+        last.messages_lost += unwritten
+        last.detail = (f"the recorder's last {unwritten} messages not written (its backlog "
+                       f"at the stop); {last.detail}")[:DETAIL_CHARS]
     unexpected = saved.get("unexpected", [])
     results.append(Result("between scenarios", "nothing (setting up each scenario)",
                           bool(unexpected), None, 0.0, 0, 0, not unexpected,

@@ -52,6 +52,11 @@ ROLE = "recorder"
 # 0.8 ms, 6:1): about 1 % of a core at 12,000 messages/s (twice the system's), for half the file
 COMPRESSION = CompressionType.ZSTD
 BATCH = 4096  # messages written between two looks at the stop flag
+# At a stop, what is still queued is written for at most this long; the rest is counted
+# `unwritten` and the file finished. Beside two CPU-bound programs the writer (nice 5) fell
+# 505,153 messages behind in a 600 s soak and was killed while writing them: the whole file
+# was lost. Well under the launch's stop timeout (launch.STOP_TIMEOUT_S, 60 s).
+DRAIN_AT_STOP_S = 20.0
 # What a subscription holds for the writer: a channel, not a Python callback (less Python on
 # zenoh's receive path). Under saturated cores the router still drops a few DROP-stream
 # messages on their way here (2-4 set-points of ~3,500 that the controllers all received).
@@ -128,6 +133,7 @@ class Recorder:
         self.writer = writer
         self.queue: collections.deque[tuple[str, bytes, int]] = collections.deque()
         self.max_backlog = 0
+        self.unwritten = 0  # queued at the stop, not written within DRAIN_AT_STOP_S
         self._streams = [(_pattern(k), s) for k, s in self.key_expressions()]
         self._channels: dict[str, _Channel] = {}
         self._schema_ids: dict[str, int] = {}
@@ -156,9 +162,16 @@ class Recorder:
             self._record(*q.popleft())
         return n
 
-    def drain_all(self) -> None:
-        while self.drain():
+    def drain_for(self, seconds: float) -> int:
+        """Write what is queued for at most `seconds`; the rest is dropped and counted
+        `unwritten`. Returns how many were dropped."""
+        end = time.monotonic() + seconds
+        while self.drain() and time.monotonic() < end:
             pass
+        dropped = len(self.queue)
+        self.unwritten += dropped
+        self.queue.clear()
+        return dropped
 
     def _channel(self, key: str) -> _Channel:
         for pattern, stream in self._streams:
@@ -228,6 +241,7 @@ class Recorder:
         channels = {k: ch.stats() for k, ch in sorted(self._channels.items())}
         totals = {name: sum(c[name] for c in channels.values()) for name in (
             "messages", "sequence_gaps", "stale", "new_epochs", "undecodable", "invalid")}
+        totals["unwritten"] = self.unwritten
         return {"deployment": self.deployment, "totals": totals, "channels": channels}
 
 
@@ -293,7 +307,9 @@ def run(deployment: str, zconfig: zenoh.Config, out: Path, stop: StopFlag,
                     sub.undeclare()
                 if rec.queue:
                     logger.info("writing the %d messages still queued", len(rec.queue))
-                rec.drain_all()
+                if dropped := rec.drain_for(DRAIN_AT_STOP_S):
+                    logger.warning("%d messages still queued after %.0f s of writing: not "
+                                   "written (counted `unwritten`)", dropped, DRAIN_AT_STOP_S)
             finally:
                 stats = _close(rec, writer, out)
                 t = stats["totals"]

@@ -165,7 +165,8 @@ def test_records_what_was_published_with_counts(router: str, recorder: Recorder)
     assert json.loads((recorder.out.parent / "run.mcap.json").read_text()) == stats
     assert stats["deployment"] == d
     assert stats["totals"] == {"messages": 2202, "sequence_gaps": GAP, "stale": 1,
-                               "new_epochs": 0, "undecodable": 1, "invalid": 1}
+                               "new_epochs": 0, "undecodable": 1, "invalid": 1,
+                               "unwritten": 0}
     ch = stats["channels"]
     assert (ch[sensors_key]["messages"], ch[sensors_key]["undecodable"]) == (201, 1)
     assert ch[sensors_key]["senders"] == {"emulator": {
