@@ -35,6 +35,7 @@ import zenoh
 from handarm.console import table
 from handarm.net import free_port, wait_listening
 from handarm.protocol import keys, session
+from handarm.signals import StopFlag
 
 from . import recording
 from .processes import Process
@@ -66,7 +67,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         raise ValueError(f"--duration must be > 0, got {args.duration}")
     out = args.out or Path("runs") / f"bench-observer-{time.strftime('%Y%m%d-%H%M%S')}"
     out.mkdir(parents=True, exist_ok=True)
-    result = measure(args.duration, out, progress=not args.json)
+    result = measure(args.duration, out, StopFlag().install(), progress=not args.json)
     (out / "bench.json").write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
     print(json.dumps(result, indent=2) if args.json else text(result))
     return 0 if result["ok"] else 1
@@ -83,8 +84,10 @@ class _Stamps:
         self.latency_ms[i] = (time.time_ns() - sent_ns) / 1e6
 
 
-def measure(duration_s: float, out: Path, *, progress: bool = True) -> dict[str, Any]:
-    """Both runs on one router; the bench's result."""
+def measure(duration_s: float, out: Path, stop: StopFlag, *, progress: bool = True
+            ) -> dict[str, Any]:
+    """Both runs on one router; the bench's result. RuntimeError once `stop` is set (SIGINT,
+    SIGTERM): the recorder let go on and stopped, the router stopped, nothing left."""
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     router = Process(["router", "--listen", endpoint], out / "router.log")
@@ -93,11 +96,13 @@ def measure(duration_s: float, out: Path, *, progress: bool = True) -> dict[str,
         with session.open_session(session.make_config("client", [endpoint])) as zp, \
                 session.open_session(session.make_config("client", [endpoint])) as zl:
             runs = []
-            for i, (name, stop) in enumerate(RUNS):
+            for i, (name, stopped) in enumerate(RUNS):
                 if progress:
                     print(f"{name}: {duration_s + 2 * LEAD_S:g} s", flush=True)
                 runs.append(_run(zp, zl, endpoint, out, f"obs{os.getpid() % 10000}-{i}", name,
-                                 stop, duration_s))
+                                 stopped, duration_s, stop))
+                if stop.is_set():
+                    raise RuntimeError(f"interrupted (signal {stop.signal})")
     finally:
         router.stop()
     base = runs[0]["latency_ms"]["p99"]
@@ -109,7 +114,7 @@ def measure(duration_s: float, out: Path, *, progress: bool = True) -> dict[str,
 
 
 def _run(zp: zenoh.Session, zl: zenoh.Session, endpoint: str, out: Path, deployment: str,
-         name: str, stop: bool, duration_s: float) -> dict[str, Any]:
+         name: str, stop: bool, duration_s: float, interrupt: StopFlag) -> dict[str, Any]:
     status_key = keys.key(deployment, keys.stream("sys/status"))
     truth_key = keys.key(deployment, keys.stream("truth"))
     recording_path = out / f"{deployment}.mcap"
@@ -128,7 +133,8 @@ def _run(zp: zenoh.Session, zl: zenoh.Session, endpoint: str, out: Path, deploym
         t0 = time.monotonic()
         stopped = False
         next_put = t0
-        while (t := time.monotonic() - t0) < duration_s + 2 * LEAD_S:
+        while (t := time.monotonic() - t0) < duration_s + 2 * LEAD_S and \
+                not interrupt.is_set():
             if stop and not stopped and t >= LEAD_S:
                 os.kill(recorder.pid, signal.SIGSTOP)
                 stopped = True
