@@ -84,16 +84,21 @@ def test_100_states_through_the_router_in_order(
         t_sent.append(time.monotonic_ns())
         pub.put(enc.encode(state_fields(i), origin_ns=t_sent[-1]))
         time.sleep(0.0005)  # about the real 1 kHz rate
-    assert done.wait(5.0), f"only {len(received)} of 100 states arrived"
+    # a DROP stream (HARDWARE): on a loaded machine a put may be dropped (seen once in a full
+    # `make test`: 99 of 100), never reordered, duplicated or altered
+    done.wait(5.0)
+    got = list(received)
+    assert len(got) >= 95, f"only {len(got)} of 100 states arrived"
 
     stats, seqs = codec.DecodeStats(), codec.SeqTracker()
-    for i, sample in enumerate(received):
+    for sample in got:
         assert str(sample.key_expr) == key
         msg = stats.decode(m.CONTROLLER_STATE, sample.payload.to_bytes(),
                            m.CONTROLLER_JOINTS["puma"])
         assert msg is not None, stats.last_error
-        assert seqs.check(msg) == "ok"
-        assert (msg["seq"], msg["tick"], msg["origin_ns"]) == (i + 1, i, t_sent[i])
+        assert seqs.check(msg) == "ok"  # in order, no duplicate
+        i = msg["tick"]
+        assert (msg["seq"], msg["origin_ns"]) == (i + 1, t_sent[i])
         np.testing.assert_array_equal(msg["q"], state_fields(i)["q"])
         # the table's QoS travelled with the samples; the router stamped them (HLC)
         qos = keys.stream("ctrl/{controller}/state").qos
@@ -101,7 +106,8 @@ def test_100_states_through_the_router_in_order(
         assert sample.congestion_control == getattr(zenoh.CongestionControl, qos.congestion)
         assert sample.express is qos.express
         assert sample.timestamp is not None
-    assert stats.accepted == 100 and stats.total_rejected == 0 and seqs.lost == 0
+    assert stats.accepted == len(got) and stats.total_rejected == 0
+    assert len(got) + seqs.lost <= 100 and seqs.stale == 0
 
 
 def test_a_client_with_nobody_listening_fails_at_once() -> None:
