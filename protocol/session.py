@@ -226,7 +226,8 @@ def _open_observer(config: zenoh.Config, role: str) -> zenoh.Session:
     """zenoh.open with the first of `role`'s zids the router accepts. One attempt per zid (a
     zid already connected is refused at once; with a connect timeout zenoh would retry that
     zid until it ran out), the slots tried again in turn for as long as the config's connect
-    timeout allows; raises the last refusal."""
+    timeout allows; raises the last refusal. It changes `config` (its id, and a connect
+    timeout of 0): build a new one for another session (zenoh.Config cannot be copied)."""
     timeout_ms = json.loads(config.get_json("connect/timeout_ms"))
     patience_s = timeout_ms / 1000 if isinstance(timeout_ms, int) and timeout_ms > 0 else 0.0
     deadline = time.monotonic() + patience_s
