@@ -58,6 +58,8 @@ SETPOINTS = "ctrl/{controller}/setpoint"
 RESET_TIMEOUT_S = 15.0
 UP_TIMEOUT_S = 90.0  # a restarted board: imports, numba's cache, the solver's warm-up
 LEASE_S = 10.0  # zenoh's default transport lease
+INFEASIBLE_EACH = 300  # set-points of each infeasible kind, at up to 1 kHz
+HOSTILE_EACH = 700  # rounds of garbage per role, one payload on each of its keys, at 1 kHz
 
 
 # ---------------------------------------------------------------------------------- the run
@@ -272,7 +274,7 @@ def infeasible(run: FaultRun) -> None:
         ("out of limits", hi + 0.1, np.zeros(6)),
     ]
     mark = run.begin("infeasible commands", "step +2.5 rad, 2x velocity, out of limits, "
-                     "NaN/Inf at 1 kHz (as servo_comm)",
+                     f"NaN/Inf, {INFEASIBLE_EACH} each at 1 kHz (as servo_comm)",
                      counters={"rejected_limits": 1, "rejected_invalid": 1})
     stream = keys.stream(SETPOINTS)
     limits = invalid = 0
@@ -281,13 +283,14 @@ def infeasible(run: FaultRun) -> None:
                                                              "puma"))
         enc = codec.Encoder(msg.SETPOINT, "servo_comm/rogue", joints=6)
         for _, q, qdot in kinds:
-            limits += _at_rate(lambda q=q, qdot=qdot: pub.put(enc.encode(
-                {"controller": "puma", "q": q, "qdot": qdot})), 1000.0, 0.3)
+            limits += _paced(lambda q=q, qdot=qdot: pub.put(enc.encode(
+                {"controller": "puma", "q": q, "qdot": qdot})), 1000.0, count=INFEASIBLE_EACH)
         for bad in (np.nan, np.inf):  # the encoder checks nothing unless asked: a broken sender
             q = q_now.copy()
             q[0] = bad
-            invalid += _at_rate(lambda q=q: pub.put(enc.encode(
-                {"controller": "puma", "q": q, "qdot": np.zeros(6)})), 1000.0, 0.3)
+            invalid += _paced(lambda q=q: pub.put(enc.encode(
+                {"controller": "puma", "q": q, "qdot": np.zeros(6)})), 1000.0,
+                count=INFEASIBLE_EACH)
         pub.undeclare()
     mark.notes.append(f"{limits + invalid} sent")
     # every one refused (a DROP stream may lose a few on a loaded machine: 90 %)
@@ -318,8 +321,8 @@ def hostile(run: FaultRun) -> None:
         with run.session_as(role) as zs:
             pubs = [zs.declare_publisher(k) for k in key_exprs]
             garbage = iter(payloads * 1000)
-            n = _at_rate(lambda pubs=pubs, garbage=garbage: [
-                pub.put(next(garbage)) for pub in pubs], 1000.0, 0.7)
+            n = _paced(lambda pubs=pubs, garbage=garbage: [
+                pub.put(next(garbage)) for pub in pubs], 1000.0, count=HOSTILE_EACH)
             sent += len(pubs) * n
             if role == "servo_comm":  # what the controllers count: all but the oversized
                 # ones, which zenoh drops at the link (session.MAX_MESSAGE_BYTES)
@@ -330,14 +333,19 @@ def hostile(run: FaultRun) -> None:
     run.end(mark, settle_s=0.5)
 
 
-def _at_rate(action: Callable[[], None], hz: float, seconds: float) -> int:
-    """Call `action` at `hz` for `seconds` (absolute deadlines); how many times."""
+def _paced(action: Callable[[], None], hz: float, *, count: int | None = None,
+           seconds: float | None = None) -> int:
+    """Call `action` at up to `hz` until it was called `count` times or `seconds` passed;
+    how many times. A call that comes late moves the next deadline rather than bursting
+    to catch up (a burst on a DROP stream is lost at the link, not refused)."""
     period, n = 1.0 / hz, 0
-    start = time.monotonic()
-    while (now := time.monotonic()) - start < seconds:
+    start = next_at = time.monotonic()
+    while n != count and (seconds is None or time.monotonic() - start < seconds):
         action()
         n += 1
-        time.sleep(max(0.0, start + n * period - now))
+        now = time.monotonic()
+        next_at = max(next_at + period, now)
+        time.sleep(next_at - now)
     return n
 
 
@@ -514,7 +522,7 @@ def flood(run: FaultRun) -> None:
         with run.session_as("kinematics") as zs:
             pub = session.declare_publisher(zs, sp, keys.key(d, sp))
             payload = captured[-1]
-            sent = _at_rate(lambda: pub.put(payload), 10_000.0, 0.5)
+            sent = _paced(lambda: pub.put(payload), 10_000.0, seconds=0.5)
             pub.undeclare()
         mark.notes.append(f"{sent} replays sent")
     finally:

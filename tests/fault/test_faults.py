@@ -91,14 +91,16 @@ def test_stale_reordered_duplicated_and_corrupted_commands_are_counted(
         assert _count(run[name], "rejected_stale") > 10, run[name].detail
     assert _count(run["delay beyond the max age"], "rejected_stale") >= 1
     assert _count(run["corrupt"], "rejected_invalid") > 10
-    # The judge required 90 % of what was sent to be counted refused (deploy/faults.py).
-    # Here: that it was sent at scale, at a fifth of the publisher's rate at least (it sends
-    # at 1 kHz when the machine lets it: a loaded CI machine ran it at a quarter of that).
+    # Every one of a fixed count was sent (at up to 1 kHz, slower on a loaded machine) and
+    # the controllers counted at least 90 % of them refused (a DROP stream may lose a few).
     infeasible = run["infeasible commands"]
-    assert _count(infeasible, "rejected_limits") > 180  # 3 kinds x 0.3 s at up to 1 kHz
-    assert _count(infeasible, "rejected_invalid") > 120  # NaN, Inf x 0.3 s
-    # 3 controllers x 0.7 s at up to 1 kHz, 5 of the 6 payloads reach them
-    assert _count(run["hostile payloads"], "rejected_invalid") > 350
+    each = faults.INFEASIBLE_EACH
+    assert f"{5 * each} sent" in infeasible.detail, infeasible.detail
+    assert _count(infeasible, "rejected_limits") >= int(0.9 * 3 * each)  # 3 kinds
+    assert _count(infeasible, "rejected_invalid") >= int(0.9 * 2 * each)  # NaN, Inf
+    # 3 controllers x HOSTILE_EACH rounds; 5 of the 6 payloads reach them (not the oversized)
+    hostile = run["hostile payloads"]
+    assert _count(hostile, "rejected_invalid") >= int(0.9 * 3 * faults.HOSTILE_EACH * 5 / 6)
 
 
 def test_force_faults_hold_the_system_within_their_cycles(run: dict[str, judge.Result],
