@@ -95,7 +95,7 @@ class FaultRun:
                      "password": password or credentials.password(users, role)}
         zc = session.make_config("client", [self.system.endpoint], **login,
                                  connect_timeout_ms=2000,
-                                 observer=role if role in keys.OBSERVER_ROLES else None)
+                                 observer=session.observer_role(role))
         with session.open_session(zc) as zs:
             yield zs
 

@@ -124,7 +124,9 @@ def _run(zp: zenoh.Session, zl: zenoh.Session, endpoint: str, out: Path, deploym
     stamps = _Stamps()
     sent = {status_key: 0, truth_key: 0}
     try:
-        _wait_token(zp, deployment, recorder)
+        token = keys.key(deployment, keys.stream("proc/{role}/alive"), role="recorder")
+        if not session.wait_token(zp, token, START_TIMEOUT_S, recorder.alive):
+            raise RuntimeError(f"the recorder did not start (see {recorder.log_path})")
         sub = zl.declare_subscriber(status_key, stamps.on_sample)
         status = session.declare_publisher(zp, keys.stream("sys/status"), status_key)
         bulk = session.declare_publisher(zp, keys.stream("truth"), truth_key)
@@ -168,15 +170,6 @@ def _run(zp: zenoh.Session, zl: zenoh.Session, endpoint: str, out: Path, deploym
             "recorder_received": {"stamps": got[status_key], "bulk": got[truth_key],
                                   "bulk_sent": sent[truth_key]},
             "recorder_exit": code, "recording": str(recording_path)}
-
-
-def _wait_token(zs: zenoh.Session, deployment: str, recorder: Process) -> None:
-    """Until the recorder's liveliness token is seen: its subscriptions exist."""
-    token = keys.key(deployment, keys.stream("proc/{role}/alive"), role="recorder")
-    end = time.monotonic() + START_TIMEOUT_S
-    while not any(True for _ in zs.liveliness().get(token, timeout=1.0)):
-        if not recorder.alive() or time.monotonic() > end:
-            raise RuntimeError(f"the recorder did not start (see {recorder.log_path})")
 
 
 def text(result: dict[str, Any]) -> str:

@@ -57,6 +57,13 @@ BATCH = 4096  # messages written between two looks at the stop flag
 # 505,153 messages behind in a 600 s soak and was killed while writing them: the whole file
 # was lost. Well under the launch's stop timeout (launch.STOP_TIMEOUT_S, 60 s).
 DRAIN_AT_STOP_S = 20.0
+# While the writer is behind, the queue holds at most this many messages (~400 B each: ~0.2 GB,
+# ~80 s of the system's 6,000 messages/s); beyond, the oldest are dropped and counted
+# `overflowed`. Dropped from the old end, the recording goes on to the newest, so each drop is
+# also a sequence gap between written messages (the judge's `messages_lost`). Unbounded, a
+# 600 s soak beside two CPU-bound programs queued 737,405 (~0.3 GB).
+MAX_QUEUE = 500_000
+OVERFLOW_LOG_S = 5.0  # at most one warning this often while the queue overflows
 # What a subscription holds for the writer: a channel, not a Python callback (less Python on
 # zenoh's receive path). Under saturated cores the router still drops a few DROP-stream
 # messages on their way here (2-4 set-points of ~3,500 that the controllers all received).
@@ -128,11 +135,13 @@ def _jsonable(x: Any) -> Any:
 class Recorder:
     """Queues what the subscriptions receive; `drain` writes it to the MCAP writer."""
 
-    def __init__(self, deployment: str, writer: Writer) -> None:
+    def __init__(self, deployment: str, writer: Writer, max_queue: int = MAX_QUEUE) -> None:
         self.deployment = deployment
         self.writer = writer
-        self.queue: collections.deque[tuple[str, bytes, int]] = collections.deque()
+        self.queue: collections.deque[tuple[str, bytes, int]] = collections.deque(
+            maxlen=max_queue)
         self.max_backlog = 0
+        self.overflowed = 0  # dropped from the full queue's old end
         self.unwritten = 0  # queued at the stop, not written within DRAIN_AT_STOP_S
         self._streams = [(_pattern(k), s) for k, s in self.key_expressions()]
         self._channels: dict[str, _Channel] = {}
@@ -145,12 +154,15 @@ class Recorder:
                 if by_expr[k].schema is not None]  # tokens carry no messages
 
     def pull(self, subs: list[zenoh.Subscriber[Any]]) -> int:
-        """Move what the subscriptions' channels hold into the queue; returns how many."""
+        """Move what the subscriptions' channels hold into the queue (a full one drops its
+        oldest: `overflowed`); returns how many were moved."""
         n, now, q = 0, time.time_ns(), self.queue
+        before = len(q)
         for sub in subs:
             while (sample := sub.try_recv()) is not None:
                 q.append((str(sample.key_expr), sample.payload.to_bytes(), now))
                 n += 1
+        self.overflowed += before + n - len(q)
         return n
 
     def drain(self) -> int:
@@ -241,6 +253,7 @@ class Recorder:
         channels = {k: ch.stats() for k, ch in sorted(self._channels.items())}
         totals = {name: sum(c[name] for c in channels.values()) for name in (
             "messages", "sequence_gaps", "stale", "new_epochs", "undecodable", "invalid")}
+        totals["overflowed"] = self.overflowed
         totals["unwritten"] = self.unwritten
         return {"deployment": self.deployment, "totals": totals, "channels": channels}
 
@@ -293,13 +306,19 @@ def run(deployment: str, zconfig: zenoh.Config, out: Path, stop: StopFlag,
             # Held until the session closes, after the file is complete: its end means that too.
             _alive = session.declare_token(
                 zs, keys.key(deployment, keys.stream("proc/{role}/alive"), role=ROLE))
-            logger.info("recording %d key expressions of deployment %s into %s", len(subs),
-                        deployment, out)
             with contextlib.suppress(PermissionError):  # a higher nice is always allowed
                 os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), WRITER_NICE)
+            logger.info("recording %d key expressions of deployment %s into %s", len(subs),
+                        deployment, out)
+            warned_at, warned = 0.0, 0
             while not stop.is_set():
                 if not rec.pull(subs) + rec.drain():
                     stop.wait(0.005)
+                if rec.overflowed > warned and time.monotonic() - warned_at > OVERFLOW_LOG_S:
+                    logger.warning("the writer is %d messages behind: %d of the oldest dropped "
+                                   "(counted `overflowed`)", len(rec.queue),
+                                   rec.overflowed - warned)
+                    warned_at, warned = time.monotonic(), rec.overflowed
         finally:
             try:
                 rec.pull(subs)
@@ -314,11 +333,11 @@ def run(deployment: str, zconfig: zenoh.Config, out: Path, stop: StopFlag,
                 stats = _close(rec, writer, out)
                 t = stats["totals"]
                 logger.info("stopping (signal %s) after %.1f s: %d messages on %d keys, %d seq "
-                            "gaps, %d stale, %d invalid, %d undecodable; max backlog %d; %s "
-                            "(%.1f MB)", stop.signal, time.monotonic() - t0, t["messages"],
-                            len(stats["channels"]), t["sequence_gaps"], t["stale"],
-                            t["invalid"], t["undecodable"], rec.max_backlog, out,
-                            f.tell() / 1e6)
+                            "gaps, %d stale, %d invalid, %d undecodable; max backlog %d, %d "
+                            "overflowed; %s (%.1f MB)", stop.signal, time.monotonic() - t0,
+                            t["messages"], len(stats["channels"]), t["sequence_gaps"],
+                            t["stale"], t["invalid"], t["undecodable"], rec.max_backlog,
+                            t["overflowed"], out, f.tell() / 1e6)
     return 0
 
 

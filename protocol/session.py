@@ -14,7 +14,7 @@ import argparse
 import json
 import os
 import time
-from collections.abc import Iterator, MutableMapping, Sequence
+from collections.abc import Callable, Iterator, MutableMapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -66,6 +66,12 @@ def observer_zid(role: str, slot: int) -> str:
     return f"{_ZID_PREFIX | ROLES.index(role) << 16 | slot:x}"
 
 
+def observer_role(role: str | None) -> str | None:
+    """The `observer` a session of `role` opens as: the role itself if it runs no loop
+    (keys.OBSERVER_ROLES), None for a loop's role or no role."""
+    return role if role in OBSERVER_ROLES else None
+
+
 def observer_of(zid: str) -> tuple[str, int] | None:
     """(role, slot) of an observer zid; None for any other."""
     try:
@@ -84,6 +90,13 @@ OBSERVERS_NEVER_BLOCK = [{
     "zids": [observer_zid(r, s) for r in OBSERVER_ROLES for s in range(OBSERVER_SLOTS)],
     "messages": ["put", "delete"], "flows": ["egress"],
     "overwrite": {"congestion_control": "drop"}}]
+# An observer that does not read for a while (starved of CPU, stopped) loses what its link's
+# buffers cannot hold: the router drops toward it rather than wait. The kernel's own tuning
+# keeps a reader's receive buffer near what its throughput needs, well under 1 MB here: the
+# fault suite's recorder, not read for 0.6-3.5 s on a saturated machine, lost all of it. A
+# fixed 4 MiB (net.core.rmem_max here; the kernel doubles it) holds seconds of the system's
+# ~1 MB/s toward a recorder.
+OBSERVER_LINK = {"transport/link/tcp/so_rcvbuf": 4 << 20}
 PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream", "unixpipe", "serial",
              "vsock")
 # zenoh's threads. By default a process runs up to five tokio runtimes (rx with 2 worker
@@ -171,10 +184,12 @@ def make_config(mode: str = "client", connect: Sequence[str] = (),
         put("connect/exit_on_failure", bool(exit_on_failure))
     if connect_timeout_ms is not None:
         put("connect/timeout_ms", int(connect_timeout_ms))
+    link = dict(LINK_CONFIG)
     if observer is not None:
         put("id", observer_zid(observer, 0))
+        link.update(OBSERVER_LINK)
     put("qos/network", OBSERVERS_NEVER_BLOCK)
-    for path, value in {**LINK_CONFIG, **(extra or {})}.items():
+    for path, value in {**link, **(extra or {})}.items():
         put(path, value)
     return conf
 
@@ -304,6 +319,17 @@ def declare_token(session: zenoh.Session, key_expr: str) -> zenoh.LivelinessToke
     return session.liveliness().declare_token(key_expr)
 
 
+def wait_token(session: zenoh.Session, key_expr: str, timeout_s: float,
+               waiting: Callable[[], bool] = lambda: True) -> bool:
+    """Until a token on `key_expr` is seen (True), `timeout_s` passes or `waiting()` turns
+    False (False): e.g. a process's proc/<role>/alive, while that process is alive."""
+    end = time.monotonic() + timeout_s
+    while waiting() and time.monotonic() < end:
+        if any(True for _ in session.liveliness().get(key_expr, timeout=1.0)):
+            return True
+    return False
+
+
 # --------------------------------------------------------------------------------------------
 # Command line
 
@@ -369,6 +395,5 @@ def config_from_args(args: argparse.Namespace, role: str | None = None, **kwargs
         kwargs = {**peer, **kwargs, "extra": {**peer["extra"], **kwargs.get("extra", {})}}
     if args.tls_ca is not None:
         kwargs["extra"] = {**kwargs.get("extra", {}), **tls_options(root_ca=args.tls_ca)}
-    if role in OBSERVER_ROLES:
-        kwargs.setdefault("observer", role)
+    kwargs.setdefault("observer", observer_role(role))
     return make_config(args.mode, connect, args.listen or [], **kwargs)

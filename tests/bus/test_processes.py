@@ -41,11 +41,8 @@ def test_router_and_emulator_stop_cleanly_on_signals(sig: int) -> None:
         # Up when its liveliness token is visible on the bus.
         with session.open_session(session.make_config("client", [endpoint])) as zs:
             alive = keys.key("default", keys.stream("ctrl/{controller}/alive"), "puma")
-            deadline = time.monotonic() + 60
-            seen = False
-            while not seen and time.monotonic() < deadline:
-                seen = any(True for _ in zs.liveliness().get(alive, timeout=1.0))
-            assert seen, "the emulator's liveliness token never appeared"
+            assert session.wait_token(zs, alive, 60.0), \
+                "the emulator's liveliness token never appeared"
         code, took = stop(emulator, sig)
         log = emulator.stderr.read()
         assert code == 0, log

@@ -25,8 +25,10 @@ import numpy as np
 import pytest
 import zenoh
 from mcap.reader import make_reader
+from mcap.writer import Writer
 
-from handarm.deploy import recording
+from handarm.deploy import judge, recording
+from handarm.deploy import recorder as recorder_mod
 from handarm.deploy.processes import Process
 from handarm.net import free_port
 from handarm.protocol import codec, keys, session
@@ -65,10 +67,8 @@ def recorder(router: str, tmp_path: Path) -> Iterator[Recorder]:
 def wait_token(zs: zenoh.Session, rec: Recorder) -> None:
     """Until the recorder's proc/recorder/alive token is seen: its subscriptions exist."""
     token = keys.key(rec.deployment, keys.stream("proc/{role}/alive"), role="recorder")
-    end = time.monotonic() + START_TIMEOUT_S
-    while not any(True for _ in zs.liveliness().get(token, timeout=1.0)):
-        assert rec.process.alive(), rec.process.log_tail()
-        assert time.monotonic() < end, "no recorder token\n" + rec.process.log_tail()
+    assert session.wait_token(zs, token, START_TIMEOUT_S, rec.process.alive), \
+        "no recorder token\n" + rec.process.log_tail()
 
 
 def publisher(zs: zenoh.Session, stream: keys.Stream, key_expr: str) -> zenoh.Publisher:
@@ -166,7 +166,7 @@ def test_records_what_was_published_with_counts(router: str, recorder: Recorder)
     assert stats["deployment"] == d
     assert stats["totals"] == {"messages": 2202, "sequence_gaps": GAP, "stale": 1,
                                "new_epochs": 0, "undecodable": 1, "invalid": 1,
-                               "unwritten": 0}
+                               "overflowed": 0, "unwritten": 0}
     ch = stats["channels"]
     assert (ch[sensors_key]["messages"], ch[sensors_key]["undecodable"]) == (201, 1)
     assert ch[sensors_key]["senders"] == {"emulator": {
@@ -212,3 +212,52 @@ def test_bad_out_and_unreachable_router_are_one_line_errors(tmp_path: Path) -> N
                    f"tcp/127.0.0.1:{free_port()}", cwd=tmp_path)
     assert proc.returncode == 2 and "cannot open the zenoh session" in proc.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["old.mcap"]  # nothing created
+
+
+def test_a_full_queue_drops_its_oldest_and_each_drop_is_a_gap_the_judge_counts(
+        router: str, tmp_path: Path) -> None:
+    """The Recorder in this process, on a real session: 50 written, then 300 received while
+    the writer is stopped into a queue of 100. The oldest 200 are dropped and counted; what is
+    written goes on to the newest, so the drop is a gap between written messages."""
+    d = f"ovf{os.getpid() % 10000}-{uuid.uuid4().hex[:6]}"
+    key = keys.key(d, STATE, "puma")
+    states = codec.Encoder(msg.CONTROLLER_STATE, "emulator/puma", joints=6)
+    path = tmp_path / "recording.mcap"
+    with open(path, "wb") as f, \
+            session.open_session(session.make_config("client", [router])) as zs:
+        writer = Writer(f)
+        writer.start()
+        rec = recorder_mod.Recorder(d, writer, max_queue=100)
+        subs = [zs.declare_subscriber(k, zenoh.handlers.FifoChannel(1000))
+                for k, _ in rec.key_expressions()]
+        pub = publisher(zs, STATE, key)
+        time.sleep(0.2)  # the subscriptions reach the router
+
+        def send_and_pull(first: int, n: int) -> None:
+            pulled, end = 0, time.monotonic() + START_TIMEOUT_S
+            for i in range(first, first + n):
+                pub.put(states.encode(state_fields("puma", i), t_ns=10**9 + i))
+            while pulled < n:
+                assert time.monotonic() < end, f"{pulled} of {n} received"
+                pulled += rec.pull(subs)
+                time.sleep(0.01)
+
+        send_and_pull(1, 50)
+        assert rec.drain() == 50 and rec.overflowed == 0
+        send_and_pull(51, 300)
+        assert (rec.overflowed, len(rec.queue)) == (200, 100)
+        assert rec.drain() == 100
+        for sub in subs:
+            sub.undeclare()
+        writer.add_metadata(recording.METADATA, recording.to_metadata(rec.stats()))
+        writer.finish()
+    totals = recording.stats(path)["totals"]
+    assert (totals["messages"], totals["overflowed"], totals["sequence_gaps"]) == (150, 200, 200)
+    seqs = [m["seq"] for _, _, m in recording.messages(path)]
+    assert seqs == list(range(1, 51)) + list(range(251, 351))
+    mark = judge.Mark("no fault", "nothing", 10**9, 10**9, 2 * 10**9)
+    (tmp_path / "marks.json").write_text(json.dumps({
+        "config": None, "overrides": [], "unexpected": [],
+        "marks": [dataclasses.asdict(mark)]}))
+    no_fault, _between = judge.judge_run(tmp_path)
+    assert no_fault.messages_lost == 200

@@ -35,6 +35,9 @@ def test_no_loop_role_is_an_observer() -> None:
             session.observer_zid(role, 0)
     with pytest.raises(ValueError, match="slot 16"):
         session.observer_zid("recorder", session.OBSERVER_SLOTS)
+    assert [session.observer_role(r) for r in (*keys.HARDWARE_ROLES, None)] == \
+        [None] * (len(keys.HARDWARE_ROLES) + 1)
+    assert [session.observer_role(r) for r in keys.OBSERVER_ROLES] == list(keys.OBSERVER_ROLES)
 
 
 def test_every_config_carries_the_rule_and_an_observer_its_first_zid() -> None:
@@ -44,3 +47,7 @@ def test_every_config_carries_the_rule_and_an_observer_its_first_zid() -> None:
         assert json.loads(conf.get_json("qos/network"))[0]["id"] == "observers-never-block"
     assert json.loads(loop.get_json("id")) is None
     assert json.loads(tool.get_json("id")) == session.observer_zid("operator", 0)
+    # an observer's link holds seconds of the system's traffic while it is not read
+    rcvbuf = "transport/link/tcp/so_rcvbuf"
+    assert json.loads(tool.get_json(rcvbuf)) == 4 << 20
+    assert json.loads(loop.get_json(rcvbuf)) is None
