@@ -52,8 +52,8 @@ HARDWARE = ("emulator", *BOARDS)
 STOP_ORDER = ("kinematics", "force_acq", "servo_comm", "emulator", "recorder", "router")
 # Scheduling: on 2 cores the kernel lets a busy thread finish its slice (~1 ms) before a woken
 # one runs, so each hop of the loop waited ~1 ms behind the recorder. Every process runs above
-# normal where allowed; the recorder's writing thread (throughput, no deadline) drops itself to
-# recorder.WRITER_NICE, its reception keeps up (recorder.py says why).
+# normal where allowed; the recorder's reception runs below the real-time loops and its writer
+# at this nice, or at recorder.WRITER_NICE beside loops at normal scheduling (recorder.py).
 NICE = {"recorder": -10, "emulator": -10, "servo_comm": -10, "kinematics": -10,
         "force_acq": -10, "router": -10}
 # SIGTERM to SIGABRT: the recorder first writes what it still holds (a backlog on a busy machine)

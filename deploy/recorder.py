@@ -37,7 +37,7 @@ import orjson
 import zenoh
 from mcap.writer import CompressionType, Writer
 
-from handarm import config, log
+from handarm import config, log, realtime
 from handarm.protocol import codec, keys, session
 from handarm.protocol import messages as msg
 from handarm.protocol.jsonschema import json_schema
@@ -68,11 +68,19 @@ OVERFLOW_LOG_S = 5.0  # at most one warning this often while the queue overflows
 # zenoh's receive path). Under saturated cores the router still drops a few DROP-stream
 # messages on their way here (2-4 set-points of ~3,500 that the controllers all received).
 CHANNEL = 1 << 17
-# The writing thread's niceness, set once the session and its subscriptions exist: zenoh's
-# receiving threads, created with the session, keep the launch's priority. A whole recorder at
-# the lowest priority was starved on saturated cores; its socket filled, and the router, held
-# by the BLOCK streams (then the states and sensor samples too), stalled its deliveries to
-# every subscriber (servo_comm and force_acq together, 50-130 ms: false watchdog trips).
+# Scheduling, set once the session and its subscriptions exist. With the loops real-time
+# (SCHED_FIFO at realtime.priority above CAPTURE_PRIORITY), zenoh's threads (the reception)
+# run at SCHED_FIFO CAPTURE_PRIORITY, below every loop, and the writing thread at normal
+# scheduling with the launch's nice: nothing the recorder does can take a CPU from a loop.
+# At normal scheduling the reception got what the loops left of the CPUs: with the loops at
+# ~1.7 of the 2 cores and the host stopping vCPUs for up to 60 ms, its socket went unread
+# for 0.6-5.5 s at a time and everything toward it was dropped (DROP toward observers: a
+# starved observer loses, the bus never waits); one fresh-clone suite lost 114,944 messages,
+# whole scenarios unjudgeable. A reader whose Python holds the GIL for 4 s loses nothing (the
+# channels fill in Rust): it is the reception's CPU that counts. The writer at nice 5 beside
+# two CPU-bound programs fell 412,019 messages behind, so it keeps the launch's nice.
+# With the loops at normal scheduling the writer drops to WRITER_NICE, to yield to them.
+CAPTURE_PRIORITY = 1
 WRITER_NICE = 5
 _U32 = 0xFFFFFFFF
 _json = json.JSONEncoder(separators=(",", ":"), allow_nan=False, check_circular=False).encode
@@ -290,8 +298,26 @@ def _close(rec: Recorder, writer: Writer, out: Path) -> dict[str, Any]:
     return stats
 
 
+def capture_priority(loop_priority: int) -> int:
+    """The reception's SCHED_FIFO priority beside loops at `loop_priority`: CAPTURE_PRIORITY
+    when that is below them, else 0 (normal scheduling, never level with a loop)."""
+    return CAPTURE_PRIORITY if loop_priority > CAPTURE_PRIORITY else 0
+
+
+def _schedule(capture: int, logger: logging.Logger) -> None:
+    """zenoh's threads (every one so far but this) at SCHED_FIFO `capture` and this thread,
+    the writer, back at normal scheduling; without `capture` (0, or refused) the writer at
+    nice WRITER_NICE."""
+    me = threading.get_native_id()
+    if realtime.promote(capture, logger):
+        os.sched_setscheduler(me, os.SCHED_OTHER, os.sched_param(0))
+        return
+    with contextlib.suppress(PermissionError):  # a higher nice is always allowed
+        os.setpriority(os.PRIO_PROCESS, me, WRITER_NICE)
+
+
 def run(deployment: str, zconfig: zenoh.Config, out: Path, stop: StopFlag,
-        logger: logging.Logger) -> int:
+        logger: logging.Logger, capture: int = 0) -> int:
     """Record until `stop` is set; the file is complete (counts, summary) on every exit path."""
     with session.open_session(zconfig) as zs, _create(out) as f:
         writer = Writer(f, compression=COMPRESSION)
@@ -306,8 +332,7 @@ def run(deployment: str, zconfig: zenoh.Config, out: Path, stop: StopFlag,
             # Held until the session closes, after the file is complete: its end means that too.
             _alive = session.declare_token(
                 zs, keys.key(deployment, keys.stream("proc/{role}/alive"), role=ROLE))
-            with contextlib.suppress(PermissionError):  # a higher nice is always allowed
-                os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), WRITER_NICE)
+            _schedule(capture, logger)
             logger.info("recording %d key expressions of deployment %s into %s", len(subs),
                         deployment, out)
             warned_at, warned = 0.0, 0
@@ -359,4 +384,5 @@ def cmd_record(args: argparse.Namespace) -> int:
     out = check_out(args.out)
     logger = log.setup(ROLE, args.log_level)
     stop = StopFlag().install()
-    return run(cfg.bus.deployment, session.config_from_args(args, ROLE), out, stop, logger)
+    return run(cfg.bus.deployment, session.config_from_args(args, ROLE), out, stop, logger,
+               capture_priority(cfg.realtime.priority))

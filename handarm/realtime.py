@@ -6,8 +6,9 @@ its peers of the same priority, so a CPU-bound warm-up at FIFO starved the other
 emulator's heartbeat went silent for 671 ms while kinematics warmed up). Threads created later
 (zenoh's, the loops') inherit the policy from their creator (hence no SCHED_RESET_ON_FORK: the
 kernel applies it to every clone, threads too, and the loops' threads ran at normal
-scheduling; the loop processes start no other program). The recorder and the tools stay at
-normal scheduling: they must never take a CPU from the loop.
+scheduling; the loop processes start no other program). The tools stay at normal scheduling:
+they must never take a CPU from the loop. The recorder's reception runs at SCHED_FIFO 1, below
+every loop, and its writer at normal scheduling (deploy/recorder.py, CAPTURE_PRIORITY).
 
 Why: with normal scheduling (even at nice -10) a message waits behind whatever else runs on
 its CPU (the recorder, a compiler, a test) for up to a scheduler tick (4 ms here) per hop.

@@ -18,6 +18,7 @@ import pytest
 
 from handarm import config, realtime
 from handarm.cli import main
+from handarm.deploy import recorder
 from handarm.deploy.processes import Process
 from handarm.net import free_port, wait_listening
 
@@ -142,3 +143,43 @@ def test_a_priority_out_of_range_is_refused_with_its_name(priority: int) -> None
     with pytest.raises(config.ConfigError, match="realtime"):
         config.load(None, [f"realtime.priority={priority}"])
     assert main(["router", "--realtime", str(priority)]) == 2
+
+
+@needs_rt
+def test_the_recorder_receives_below_the_loops_and_writes_at_normal_scheduling(
+        tmp_path: Path) -> None:
+    """zenoh's threads of `handarm record` at SCHED_FIFO 1 beside loops at PRIORITY, its
+    writing thread (the main one) at normal scheduling with the nice it started with (0
+    here). Loops at priority 1 or at normal scheduling: the whole recorder at normal
+    scheduling, its writer at nice 5 (it yields to the loops)."""
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    router = Process(["router", "--listen", endpoint], tmp_path / "router.log", name="router")
+    try:
+        wait_listening(port, 30.0)
+        for loops, capture in ((PRIORITY, 1), (1, 0), (0, 0)):
+            rec = Process(["record", "--out", str(tmp_path / f"r{loops}.mcap"), "--connect",
+                           endpoint, "--set", f"realtime.priority={loops}"],
+                          tmp_path / f"recorder{loops}.log", name="recorder")
+            try:
+                deadline = time.monotonic() + 30.0
+                while "recording" not in rec.log_path.read_text():  # scheduling set
+                    assert rec.alive() and time.monotonic() < deadline, rec.log_tail()
+                    time.sleep(0.05)
+                tids = sorted(int(t) for t in os.listdir(f"/proc/{rec.pid}/task"))
+                main_tid, others = tids[0], tids[1:]
+                policies = {(os.sched_getscheduler(t), os.sched_getparam(t).sched_priority)
+                            for t in others}
+                writer = (os.sched_getscheduler(main_tid),
+                          os.getpriority(os.PRIO_PROCESS, main_tid))
+            finally:
+                assert rec.stop() == 0, rec.log_tail()
+            assert len(others) >= 2, others  # zenoh's app and tx
+            if capture:
+                assert policies == {(os.SCHED_FIFO, capture)}, (loops, policies)
+            else:
+                assert {p for p, _ in policies} == {os.SCHED_OTHER}, (loops, policies)
+            nice = 0 if capture else recorder.WRITER_NICE
+            assert writer == (os.SCHED_OTHER, nice), (loops, writer)
+    finally:
+        assert router.stop() == 0, router.log_tail()
