@@ -92,10 +92,12 @@ OBSERVERS_NEVER_BLOCK = [{
     "overwrite": {"congestion_control": "drop"}}]
 # An observer that does not read for a while (starved of CPU, stopped) loses what its link's
 # buffers cannot hold: the router drops toward it rather than wait. The kernel's own tuning
-# keeps a reader's receive buffer near what its throughput needs, well under 1 MB here: the
-# fault suite's recorder, not read for 0.6-3.5 s on a saturated machine, lost all of it. A
-# fixed 4 MiB (net.core.rmem_max here; the kernel doubles it) holds seconds of the system's
-# ~1 MB/s toward a recorder.
+# keeps a reader's receive buffer near what its throughput needs, well under 1 MB here. A
+# fixed 4 MiB (net.core.rmem_max here; the kernel doubles it) holds ~8 MB more: a recorder
+# SIGSTOPped 5 s in `handarm bench observer` got 4780 of 7000 bulk messages, not 4297. It
+# makes the stall a loss needs longer, it does not prevent one: the fault suite's recorder,
+# starved at normal scheduling, still lost 0.7-5.5 s at a time with it (recorder.py,
+# CAPTURE_PRIORITY).
 OBSERVER_LINK = {"transport/link/tcp/so_rcvbuf": 4 << 20}
 PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream", "unixpipe", "serial",
              "vsock")
@@ -184,12 +186,11 @@ def make_config(mode: str = "client", connect: Sequence[str] = (),
         put("connect/exit_on_failure", bool(exit_on_failure))
     if connect_timeout_ms is not None:
         put("connect/timeout_ms", int(connect_timeout_ms))
-    link = dict(LINK_CONFIG)
     if observer is not None:
         put("id", observer_zid(observer, 0))
-        link.update(OBSERVER_LINK)
     put("qos/network", OBSERVERS_NEVER_BLOCK)
-    for path, value in {**link, **(extra or {})}.items():
+    for path, value in {**LINK_CONFIG, **(OBSERVER_LINK if observer else {}),
+                        **(extra or {})}.items():
         put(path, value)
     return conf
 
