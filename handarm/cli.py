@@ -16,34 +16,37 @@ from collections.abc import Sequence
 
 # command -> (module, one-line help for `handarm --help`)
 COMMANDS = {
-    "demo": ("handarm.deploy.demo", "the main job: every simulation, then the whole system "
-             "on the bus"),
-    "sim": ("handarm.sim.cli", "one of the report's simulations, in process"),
-    "launch": ("handarm.deploy.launch", "the whole system as processes, through one scenario"),
-    "ctl": ("handarm.deploy.ctl", "steer a running system: status, estop, reset, task, "
-            "behaviour, tare"),
-    "inject": ("handarm.deploy.inject", "inject one fault into a running system (launched "
-               "with --faults)"),
-    "faults": ("handarm.deploy.faults", "the fault-injection scenarios against a launched "
-               "system, with numbers"),
-    "report": ("handarm.deploy.report", "a launched run's summary and plots, from its "
-               "recording"),
-    "emulator": ("handarm.servo_emulator.cli", "the emulated hardware: 3 controllers, "
-                 "sensors, the world"),
-    "board": ("handarm.supervisor.cli", "one supervisor board: servo_comm, force_acq, "
-              "kinematics"),
-    "router": ("handarm.deploy.router", "a Zenoh router for the processes to meet at"),
-    "record": ("handarm.deploy.recorder", "every message of a deployment into an MCAP file"),
-    "relay": ("handarm.deploy.baseline", "a pure relay of the latency baseline"),
-    "stalls": ("handarm.deploy.stalls", "how long each CPU goes without running (host vs "
-               "guest stalls)"),
+    "demo": ("handarm.deploy.system.demo",
+             "the main job: every simulation, then the whole system on the bus"),
+    "sim": ("handarm.sim.sim_cli", "one of the report's simulations, in process"),
+    "launch": ("handarm.deploy.system.launch",
+               "the whole system as processes, through one scenario"),
+    "ctl": ("handarm.deploy.ops.ctl",
+            "steer a running system: status, estop, reset, task, behaviour, tare"),
+    "inject": ("handarm.deploy.faults.inject",
+               "inject one fault into a running system (launched with --faults)"),
+    "faults": ("handarm.deploy.faults.suite",
+               "the fault-injection scenarios against a launched system, with numbers"),
+    "report": ("handarm.deploy.record.report",
+               "a launched run's summary and plots, from its recording"),
+    "emulator": ("handarm.servo_emulator.emulator_cli",
+                 "the emulated hardware: 3 controllers, sensors, the world"),
+    "board": ("handarm.supervisor.board_cli",
+              "one supervisor board: servo_comm, force_acq, kinematics"),
+    "router": ("handarm.deploy.system.router", "a Zenoh router for the processes to meet at"),
+    "record": ("handarm.deploy.record.recorder",
+               "every message of a deployment into an MCAP file"),
+    "relay": ("handarm.deploy.bench.relay", "a pure relay of the latency baseline"),
+    "stalls": ("handarm.deploy.faults.stalls",
+               "how long each CPU goes without running (host vs guest stalls)"),
 }
 BENCHES = {
-    "solver": ("handarm.sim.bench", "one full solver step, per model"),
-    "emulator": ("handarm.servo_emulator.bench", "the emulated hardware in real time"),
-    "latency": ("handarm.deploy.bench", "the control loop's latency against a pure relay"),
-    "observer": ("handarm.deploy.observer_bench", "a BLOCK stream's latency while the "
-                 "recorder is stopped"),
+    "solver": ("handarm.deploy.bench.solver_step", "one full solver step, per model"),
+    "emulator": ("handarm.deploy.bench.emulator", "the emulated hardware in real time"),
+    "latency": ("handarm.deploy.bench.latency",
+                "the control loop's latency against a pure relay"),
+    "observer": ("handarm.deploy.bench.observer",
+                 "a BLOCK stream's latency while the recorder is stopped"),
 }
 
 

@@ -9,6 +9,7 @@ that a section rejects are errors that name the key.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import tomllib
 import types
@@ -18,12 +19,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from handarm import realtime
 from handarm.kinematics.contact import Plane
 from handarm.kinematics.solver import SolverParams
 from handarm.protocol import keys
+from handarm.runtime import realtime
 from handarm.servo_emulator.hardware import EmulatorParams
-from handarm.supervisor.params import SupervisorParams
+from handarm.supervisor.board_params import SupervisorParams
 
 
 class ConfigError(ValueError):
@@ -156,7 +157,7 @@ class Faults:
 @dataclass(frozen=True)
 class Realtime:
     """Scheduling of the loop processes (router, emulator, servo_comm, force_acq, kinematics;
-    handarm/realtime.py): every thread at SCHED_FIFO `priority` once start-up is over; 0:
+    handarm/runtime/realtime.py): every thread at SCHED_FIFO `priority` once start-up is over; 0:
     normal scheduling. Refused (no permission): a WARNING in the process's log, or with
     `required` an error that ends it."""
 
@@ -272,3 +273,12 @@ def load(path: Path | None = None, overrides: Sequence[str] = ()) -> Config:
                 raise ConfigError(f"--set {text!r}: {part} is not a table")
         node[keys[-1]] = value
     return _build(Config, table, "")
+
+
+def add_config_options(parser: argparse.ArgumentParser) -> None:
+    """`--config FILE` and `--set KEY=VALUE`, the options every command that loads a Config
+    takes (`load(args.config, args.overrides)`)."""
+    parser.add_argument("--config", type=Path, metavar="FILE",
+                        help="TOML configuration file (default: none, the built-in defaults)")
+    parser.add_argument("--set", dest="overrides", action="append", default=[],
+                        metavar="KEY=VALUE", help="override one configuration key (repeatable)")

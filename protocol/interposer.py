@@ -1,5 +1,5 @@
 """The message-fault layer of the protocol: drop, delay, duplicate, reorder or corrupt what one
-stream of this process publishes (the "message" faults of protocol/faults.py).
+stream of this process publishes (the "message" faults of protocol/fault_spec.py).
 
 It sits in the protocol layer at the publisher: while an `Interposer` is installed in a process
 (`install(role)`), every publisher `session.declare_publisher` makes comes back wrapped in an
@@ -9,7 +9,7 @@ process, and what it lets through still travels with the stream's own QoS (prior
 congestion control, express); subscribers, the router and the other processes are untouched.
 
 A process installs it only when its configuration enables fault injection (`faults.enabled`);
-that wiring, and the FaultPort that hands it the specs (protocol/faultport.py), live in the
+that wiring, and the FaultPort that hands it the specs (protocol/fault_port.py), live in the
 processes. Without it `declare_publisher` returns zenoh's own publisher: no cost at all.
 
 Cost of a put, measured with timeit (200-byte payloads, a peer session with no subscriber,
@@ -42,7 +42,7 @@ from typing import Any, Generic, TypeVar
 import zenoh
 
 from . import keys
-from .faults import FaultSpec, FaultSpecError
+from .fault_spec import FaultSpec, FaultSpecError
 
 REORDER_WAIT_S = 0.05  # a held-back message goes out alone if no next message comes this soon
 COUNTS = ("seen", "dropped", "delayed", "duplicated", "reordered", "corrupted")

@@ -235,7 +235,7 @@ FAULT_REPORT = Schema("FaultReport", 1, "A fault a board detected in what it con
 ))
 
 FAULT_COMMAND = Schema("FaultCommand", 1, "A fault to inject (`handarm inject`): "
-                       "protocol/faults.py's FaultSpec as JSON.", (
+                       "protocol/fault_spec.py's FaultSpec as JSON.", (
     Field("spec", "str", doc="FaultSpec JSON", max_len=2048),
 ))
 

@@ -11,7 +11,7 @@ saturated PD laws (`plant.pd_torque`) give the motor torques; the plant integrat
 `substeps` sub-steps with the contact torques J^T F of the world re-evaluated at each one
 (a stiff surface needs it); the sensors sample the contact forces.
 
-Faults (faults.py): `inject` a sensor or controller FaultSpec, `clear`, `frozen` (publish
+Faults (hardware_faults.py): `inject` a sensor or controller FaultSpec, `clear`, `frozen` (publish
 nothing for a frozen controller), `active_faults`. Without a fault the tick only checks a flag
 and a few `is None` (tens of ns).
 """
@@ -24,11 +24,11 @@ import numpy as np
 
 from handarm.kinematics import models
 from handarm.kinematics.contact import Plane
-from handarm.protocol.faults import FaultSpec, FaultSpecError
+from handarm.protocol.fault_spec import FaultSpec, FaultSpecError
 
 from . import plant
 from .controller import Controller, ControllerConfig
-from .faults import Faults
+from .hardware_faults import Faults
 from .sensors import ForceSensors, Reading, SensorParams
 from .world import HeldObject, World
 

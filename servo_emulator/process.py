@@ -40,16 +40,16 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from handarm import realtime
 from handarm.config import Config
 from handarm.protocol import interposer, keys, session
 from handarm.protocol import messages as msg
 from handarm.protocol.codec import DecodeStats, Encoder
-from handarm.protocol.faultport import FaultPort
-from handarm.protocol.faults import FaultSpec
+from handarm.protocol.fault_port import FaultPort
+from handarm.protocol.fault_spec import FaultSpec
 from handarm.protocol.heartbeat import Heartbeat
-from handarm.signals import StopFlag
-from handarm.ticker import run_ticks
+from handarm.runtime import realtime
+from handarm.runtime.signals import StopFlag
+from handarm.runtime.ticker import run_ticks
 
 from .hardware import JOINTS, Hardware, TickResult
 

@@ -6,9 +6,9 @@ frames: a fingertip sensor in its fingertip's link frame, the palm sensor in the
 Each reading is  clip(R^T F + bias + noise, -saturation, +saturation), with Gaussian noise
 (per axis, independent), a constant bias per axis and symmetric saturation (the flag says
 which sensor saturated). Sensors sample at `rate_hz` (a whole number of servo ticks); between
-samples there is no new reading. Injected faults (faults.py) act on a reading when `read` is
-given them: spike, bias drift and noise before the saturation, frozen, nan and saturation
-after it.
+samples there is no new reading. Injected faults (hardware_faults.py) act on a reading when
+`read` is given them: spike, bias drift and noise before the saturation, frozen, nan and
+saturation after it.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import numpy as np
 from numba import njit
 
 if TYPE_CHECKING:
-    from .faults import SensorFaults
+    from .hardware_faults import SensorFaults
 
 
 @dataclass(frozen=True)

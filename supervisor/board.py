@@ -24,15 +24,15 @@ from typing import Any, Protocol
 
 import zenoh
 
-from handarm import realtime
 from handarm.config import Config
 from handarm.protocol import interposer, keys, session
 from handarm.protocol import messages as msg
 from handarm.protocol.codec import Encoder
-from handarm.protocol.faultport import FaultPort
-from handarm.protocol.faults import FaultSpec
+from handarm.protocol.fault_port import FaultPort
+from handarm.protocol.fault_spec import FaultSpec
 from handarm.protocol.heartbeat import Heartbeat
-from handarm.signals import StopFlag
+from handarm.runtime import realtime
+from handarm.runtime.signals import StopFlag
 
 Cycle = Callable[[], None]
 JOIN_S = 1.0  # how long a loop may take to finish its cycle once asked to stop

@@ -35,10 +35,10 @@ from handarm.kinematics.models import Model, ModelData
 from handarm.protocol import keys, session
 from handarm.protocol import messages as msg
 from handarm.protocol.codec import DecodeStats, Encoder
-from handarm.signals import StopFlag
+from handarm.runtime.signals import StopFlag
 
 from . import board
-from .params import ForceAcqParams
+from .board_params import ForceAcqParams
 from .rate import RateGate, decimation
 
 ROLE = "force_acq"

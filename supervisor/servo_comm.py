@@ -40,10 +40,10 @@ from handarm.protocol import keys, session
 from handarm.protocol import messages as msg
 from handarm.protocol.codec import DecodeStats, Encoder, SeqTracker
 from handarm.protocol.heartbeat import TIMEOUT_PERIODS
-from handarm.signals import StopFlag
+from handarm.runtime.signals import StopFlag
 
 from . import board
-from .params import ServoCommParams
+from .board_params import ServoCommParams
 from .rate import RateGate, decimation
 
 ROLE = "servo_comm"

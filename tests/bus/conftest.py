@@ -32,10 +32,10 @@ import numpy as np
 import pytest
 import zenoh
 
-from handarm.deploy.processes import Process
-from handarm.net import free_port, wait_listening
+from handarm.deploy.system.processes import Process
 from handarm.protocol import codec, keys, session
 from handarm.protocol import messages as msg
+from handarm.runtime.net import free_port, wait_listening
 
 CONTROLLERS: tuple[str, ...] = msg.CONTROLLERS
 JOINTS: dict[str, int] = dict(msg.CONTROLLER_JOINTS)
@@ -495,8 +495,9 @@ class UncleanStop(UserWarning):
 
 def warn_unclean_stop(proc: Process, code: int) -> None:
     """Shown in pytest's warnings summary, with the stacks faulthandler dumped on SIGABRT.
-    (Seen: handarm/signals.py's StopFlag sets a threading.Event from the signal handler while
-    the main thread is inside Event.wait on the same lock: a self-deadlock now and then.)"""
+    (Seen: handarm/runtime/signals.py's StopFlag sets a threading.Event from the signal
+    handler while the main thread is inside Event.wait on the same lock: a self-deadlock now
+    and then.)"""
     warnings.warn(UncleanStop(f"{' '.join(proc.args[:1])} exited {code} on SIGTERM "
                               f"(a hang, see its stacks):\n{proc.log_tail()}"), stacklevel=2)
 

@@ -1,4 +1,4 @@
-"""The latency baseline (deploy/baseline.py): three relay processes through a real router.
+"""The latency baseline (deploy/bench/relay.py): three relay processes through a real router.
 
 Measured values are printed (`pytest -s` shows them); the bounds asserted are loose on
 purpose (a shared 2-core CI machine), the structure is exact.
@@ -14,31 +14,31 @@ import numpy as np
 import pytest
 
 from handarm import cli
-from handarm.deploy import baseline
-from handarm.deploy.latency import HOPS, percentiles_us
+from handarm.deploy.bench import relay
+from handarm.deploy.record.hops import HOPS, percentiles_us
 from handarm.protocol import codec
 from handarm.protocol import messages as msg
 from handarm.protocol.schema import Schema
-from handarm.signals import StopFlag
-from handarm.ticker import run_ticks
+from handarm.runtime.signals import StopFlag
+from handarm.runtime.ticker import run_ticks
 
 TICK_S = 0.001
 
 
 @pytest.fixture(scope="module")
 def at_1khz(router: str, tmp_path_factory: pytest.TempPathFactory
-            ) -> Iterator[tuple[baseline.Baseline, Path]]:
+            ) -> Iterator[tuple[relay.Baseline, Path]]:
     out = tmp_path_factory.mktemp("baseline-1khz")
-    yield baseline.run(router, out, 1000.0, 3.0, TICK_S), out
+    yield relay.run(router, out, 1000.0, 3.0, TICK_S), out
 
 
 def test_every_loop_at_1khz_is_complete_and_its_hops_add_up(
-        at_1khz: tuple[baseline.Baseline, Path]) -> None:
+        at_1khz: tuple[relay.Baseline, Path]) -> None:
     b, out = at_1khz
     s = b.samples
     print(f"\nMEASURED baseline 1 kHz: {s['origin'].size} samples, {b.overruns} overruns, "
           f"end_to_end {percentiles_us(s['end_to_end'])}")
-    assert set(s) == set(baseline.SAMPLE_KEYS)
+    assert set(s) == set(relay.SAMPLE_KEYS)
     assert all(v.dtype == np.int64 for v in s.values())
     assert s["origin"].size > 1000  # 3 s at 1 kHz: ~3000
     for hop in HOPS:
@@ -48,7 +48,7 @@ def test_every_loop_at_1khz_is_complete_and_its_hops_add_up(
     assert (np.diff(s["origin"]) > 0).all()
     assert np.percentile(s["end_to_end"], 50) < 50e6
     assert np.median(np.diff(s["origin"])) == pytest.approx(1e6, rel=0.5)
-    assert b.exit_codes == dict.fromkeys(baseline.STOP_ORDER, 0)
+    assert b.exit_codes == dict.fromkeys(relay.STOP_ORDER, 0)
     assert b.overruns >= 0
     # the hardware's own file holds every sample of its run (the window is a part of it)
     with np.load(out / "baseline.npz") as data:
@@ -56,12 +56,12 @@ def test_every_loop_at_1khz_is_complete_and_its_hops_add_up(
         assert int(data["overruns"]) == b.overruns
     assert sorted(p.name for p in out.iterdir()) == ["baseline.npz", "logs"]
     assert sorted(p.name for p in (out / "logs").iterdir()) == [
-        f"relay-{role}.log" for role in sorted(baseline.MIRRORS)]
+        f"relay-{role}.log" for role in sorted(relay.MIRRORS)]
 
 
 def test_at_500hz_the_kinematics_relays_every_second_tick(
-        router: str, tmp_path: Path, at_1khz: tuple[baseline.Baseline, Path]) -> None:
-    b = baseline.run(router, tmp_path, 500.0, 2.0, TICK_S)
+        router: str, tmp_path: Path, at_1khz: tuple[relay.Baseline, Path]) -> None:
+    b = relay.run(router, tmp_path, 500.0, 2.0, TICK_S)
     origin = b.samples["origin"]
     gaps = np.diff(origin)
     print(f"\nMEASURED baseline 500 Hz: {origin.size} samples, median gap "
@@ -80,7 +80,7 @@ def test_payload_sizes_are_the_real_messages() -> None:
     stamps above 2**32, non-integer floats."""
     tick, now = 4321, time.monotonic_ns() + 2**32
     epoch = codec.new_epoch()
-    sizes = baseline.payload_sizes()
+    sizes = relay.payload_sizes()
 
     def size(schema: Schema, sender: str, joints: int | None = None, **f: object) -> int:
         header = codec.Header(sender, epoch, tick, t_ns=now, origin_ns=now - 17)
@@ -106,7 +106,7 @@ def test_payload_sizes_are_the_real_messages() -> None:
                                     q=rng.uniform(-1, 1, m), qdot=rng.uniform(-1, 1, m))
     print(f"\nMEASURED payload bytes: {sizes}")
     assert sizes == expected
-    assert min(sizes.values()) > baseline.HEADER.size
+    assert min(sizes.values()) > relay.HEADER.size
 
 
 @pytest.mark.parametrize(("argv", "words"), [
@@ -127,9 +127,9 @@ def test_bad_relay_arguments_are_one_line_errors(
 
 def test_bad_run_arguments(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="must divide"):
-        baseline.run("tcp/127.0.0.1:1", tmp_path, 300.0, 1.0, TICK_S)
+        relay.run("tcp/127.0.0.1:1", tmp_path, 300.0, 1.0, TICK_S)
     with pytest.raises(ValueError, match="duration"):
-        baseline.run("tcp/127.0.0.1:1", tmp_path, 1000.0, 0.0, TICK_S)
+        relay.run("tcp/127.0.0.1:1", tmp_path, 1000.0, 0.0, TICK_S)
     assert list(tmp_path.iterdir()) == []  # nothing started, nothing written
 
 

@@ -22,11 +22,11 @@ import numpy as np
 from test_launch import CI  # tests/bus is on the path
 
 from handarm.cli import main
-from handarm.deploy import recording
+from handarm.deploy.record import reader
 from handarm.kinematics import models
 from handarm.protocol import messages as msg
 from handarm.protocol import session
-from handarm.supervisor.params import KinematicsParams
+from handarm.supervisor.board_params import KinematicsParams
 from handarm.supervisor.task import Task, to_toml
 
 HANDARM = [sys.executable, "-m", "handarm.cli"]
@@ -75,7 +75,7 @@ def read_back(path: Path) -> tuple[dict[int, Any], dict[int, Any], dict[int, Any
                                    dict[int, Any]]:
     """{tick: message} of sys/state, sys/setpoint, sys/diag and truth in the recording."""
     states, setpoints, diags, truth = {}, {}, {}, {}
-    for topic, _, m in recording.messages(path):
+    for topic, _, m in reader.messages(path):
         if topic.endswith("/sys/state"):
             states[m["tick"]] = m
         elif topic.endswith("/sys/setpoint"):

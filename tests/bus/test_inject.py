@@ -19,9 +19,9 @@ import pytest
 from test_launch import CI, TIMEOUT_S, wait_for_hold_task  # tests/bus is on the path
 
 from handarm.cli import main
-from handarm.deploy.injector import InjectError, Injector
+from handarm.deploy.faults.injector import InjectError, Injector
 from handarm.protocol import session
-from handarm.protocol.faults import FaultSpec
+from handarm.protocol.fault_spec import FaultSpec
 
 LAUNCH = [sys.executable, "-m", "handarm.cli", "launch", "--scenario", "hold", "--faults",
           "--no-plots", "--json"]

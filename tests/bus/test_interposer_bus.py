@@ -12,7 +12,7 @@ import pytest
 import zenoh
 
 from handarm.protocol import interposer, keys, session
-from handarm.protocol.faults import FaultSpec
+from handarm.protocol.fault_spec import FaultSpec
 from handarm.protocol.interposer import InterposedPublisher, Interposer
 
 SETPOINT = keys.stream("sys/setpoint")

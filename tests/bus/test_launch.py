@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from handarm.deploy import recording
+from handarm.deploy.record import reader
 from handarm.protocol import messages
 
 LAUNCH = [sys.executable, "-m", "handarm.cli", "launch"]
@@ -80,7 +80,7 @@ def test_puma_finger_line_on_the_bus(tmp_path: Path) -> None:
     assert r["sequence_gaps"] == 0 and r["messages"] > 10_000
     topics: dict[str, int] = {}
     truth_ticks: list[int] = []
-    for topic, _, message in recording.messages(Path(r["path"])):
+    for topic, _, message in reader.messages(Path(r["path"])):
         topics[topic] = topics.get(topic, 0) + 1
         if topic.endswith("/truth"):
             truth_ticks += [row["tick"] for row in messages.truth_rows(message)]
@@ -121,7 +121,7 @@ def test_puma_finger_force_on_the_bus(tmp_path: Path) -> None:
     # the truth: the real fingertip touches the surface and presses with F_d at the end
     pressed: dict[int, float] = {}
     last_step = 0
-    for topic, _, m in recording.messages(Path(s["recording"]["path"])):
+    for topic, _, m in reader.messages(Path(s["recording"]["path"])):
         if topic.endswith("/truth"):  # the plane pushes back along its normal, -x
             pressed.update((row["tick"], -row["tips"][0]) for row in messages.truth_rows(m))
         elif topic.endswith("/sys/diag"):

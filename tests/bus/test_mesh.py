@@ -20,10 +20,10 @@ import zenoh
 from test_launch import CI, assert_every_setpoint_applied  # tests/bus is on the path
 from test_secure_bus import Counter
 
-from handarm.deploy.launch import LaunchError, mesh_directory
-from handarm.deploy.processes import Process
-from handarm.net import free_port, wait_listening
+from handarm.deploy.system.launch import LaunchError, mesh_directory
+from handarm.deploy.system.processes import Process
 from handarm.protocol import credentials, session
+from handarm.runtime.net import free_port, wait_listening
 
 D = "mesh"
 SETTLE_S = 1.0  # the declarations reach the peers

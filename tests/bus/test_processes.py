@@ -9,8 +9,8 @@ import time
 
 import pytest
 
-from handarm.net import free_port, wait_listening
 from handarm.protocol import keys, session
+from handarm.runtime.net import free_port, wait_listening
 
 HANDARM = [sys.executable, "-m", "handarm.cli"]
 

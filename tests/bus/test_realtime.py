@@ -1,4 +1,4 @@
-"""Real-time scheduling (handarm/realtime.py), read back from the kernel of real processes:
+"""Real-time scheduling (handarm/runtime/realtime.py), read back from the kernel of real processes:
 every thread at SCHED_FIFO once promoted, threads created later too; a refusal is a WARNING
 that names what is missing, or with `required` an error. Promotion needs root, CAP_SYS_NICE
 or an rtprio limit: those tests say so and skip without it."""
@@ -16,11 +16,12 @@ from pathlib import Path
 
 import pytest
 
-from handarm import config, realtime
+from handarm import config
 from handarm.cli import main
-from handarm.deploy import recorder
-from handarm.deploy.processes import Process
-from handarm.net import free_port, wait_listening
+from handarm.deploy.record import recorder
+from handarm.deploy.system.processes import Process
+from handarm.runtime import realtime
+from handarm.runtime.net import free_port, wait_listening
 
 PRIORITY = 7
 SETPRIV = shutil.which("setpriv")  # util-linux: runs a command without a capability

@@ -27,13 +27,14 @@ import zenoh
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from handarm.deploy import judge, recording
-from handarm.deploy import recorder as recorder_mod
-from handarm.deploy.processes import Process
-from handarm.net import free_port
+from handarm.deploy.faults import judge
+from handarm.deploy.record import reader
+from handarm.deploy.record import recorder as recorder_mod
+from handarm.deploy.system.processes import Process
 from handarm.protocol import codec, keys, session
 from handarm.protocol import messages as msg
 from handarm.protocol.jsonschema import json_schema
+from handarm.runtime.net import free_port
 
 START_TIMEOUT_S = 30.0
 SETTLE_S = 1.0  # after the last put, for the recorder to receive it (it takes ~0.1 s)
@@ -132,8 +133,8 @@ def test_records_what_was_published_with_counts(router: str, recorder: Recorder)
 
     # mcap's reader: one json channel per key, each with its schema's JSON Schema
     with open(recorder.out, "rb") as f:
-        reader = make_reader(f)
-        summary = reader.get_summary()
+        mcap_file = make_reader(f)
+        summary = mcap_file.get_summary()
         assert summary is not None and summary.statistics is not None
         assert {c.topic for c in summary.channels.values()} == set(sent)
         for c in summary.channels.values():
@@ -143,7 +144,7 @@ def test_records_what_was_published_with_counts(router: str, recorder: Recorder)
             assert stream.schema is not None and schema.name == stream.schema.name
             assert json.loads(schema.data) == json_schema(stream.schema)
         got: dict[str, list[dict[str, Any]]] = {k: [] for k in sent}
-        for _, channel, m in reader.iter_messages(log_time_order=False):
+        for _, channel, m in mcap_file.iter_messages(log_time_order=False):
             data = strict_json(m.data) if channel.topic != hand_b_key else json.loads(m.data)
             got[channel.topic].append(data)
             assert m.log_time == m.publish_time and t0 <= m.log_time <= t1
@@ -161,7 +162,7 @@ def test_records_what_was_published_with_counts(router: str, recorder: Recorder)
     strict_json(json.dumps(got[hand_b_key][0]).encode())
 
     # the counts: in the file's metadata and the sidecar, the same
-    stats = recording.stats(recorder.out)
+    stats = reader.stats(recorder.out)
     assert json.loads((recorder.out.parent / "run.mcap.json").read_text()) == stats
     assert stats["deployment"] == d
     assert stats["totals"] == {"messages": 2202, "sequence_gaps": GAP, "stale": 1,
@@ -175,7 +176,7 @@ def test_records_what_was_published_with_counts(router: str, recorder: Recorder)
     assert ch[hand_b_key]["invalid_reasons"] == {"not_finite": 1}
 
     # the reading helper gives the same messages
-    read = list(recording.messages(recorder.out))
+    read = list(reader.messages(recorder.out))
     assert [(t, m) for t, _, m in read if t == state_key] == [(state_key, m)
                                                                for m in got[state_key]]
 
@@ -185,13 +186,13 @@ def test_a_recording_cut_short_has_no_stats(router: str, recorder: Recorder,
     with session.open_session(session.make_config("client", [router])) as zs:
         wait_token(zs, recorder)
     assert recorder.process.stop() == 0, recorder.process.log_tail()
-    assert recording.stats(recorder.out)["totals"]["messages"] == 0
+    assert reader.stats(recorder.out)["totals"]["messages"] == 0
     cut = tmp_path / "cut.mcap"
     data = recorder.out.read_bytes()
     cut.write_bytes(data[: len(data) // 2])
     with pytest.raises(ValueError, match="cut short"):
-        recording.stats(cut)
-    assert list(recording.messages(recorder.out)) == []
+        reader.stats(cut)
+    assert list(reader.messages(recorder.out)) == []
 
 
 def handarm(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
@@ -249,11 +250,11 @@ def test_a_full_queue_drops_its_oldest_and_each_drop_is_a_gap_the_judge_counts(
         assert rec.drain() == 100
         for sub in subs:
             sub.undeclare()
-        writer.add_metadata(recording.METADATA, recording.to_metadata(rec.stats()))
+        writer.add_metadata(reader.METADATA, reader.to_metadata(rec.stats()))
         writer.finish()
-    totals = recording.stats(path)["totals"]
+    totals = reader.stats(path)["totals"]
     assert (totals["messages"], totals["overflowed"], totals["sequence_gaps"]) == (150, 200, 200)
-    seqs = [m["seq"] for _, _, m in recording.messages(path)]
+    seqs = [m["seq"] for _, _, m in reader.messages(path)]
     assert seqs == list(range(1, 51)) + list(range(251, 351))
     mark = judge.Mark("no fault", "nothing", 10**9, 10**9, 2 * 10**9)
     (tmp_path / "marks.json").write_text(json.dumps({

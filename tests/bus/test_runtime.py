@@ -11,9 +11,9 @@ from pathlib import Path
 
 import pytest
 
-from handarm.deploy.processes import Process
-from handarm.net import free_port, wait_listening
+from handarm.deploy.system.processes import Process
 from handarm.protocol import keys, session
+from handarm.runtime.net import free_port, wait_listening
 
 ZENOH_RUNTIMES = ("app", "rx", "tx", "acc", "net")
 N = 200

@@ -18,9 +18,9 @@ import pytest
 import zenoh
 from test_launch import CI, assert_every_setpoint_applied  # tests/bus is on the path
 
-from handarm.deploy.processes import Process
-from handarm.net import free_port, wait_listening
+from handarm.deploy.system.processes import Process
 from handarm.protocol import credentials, keys, session
+from handarm.runtime.net import free_port, wait_listening
 
 D = "sec"
 SETTLE_S = 0.5  # declarations reach the router and back

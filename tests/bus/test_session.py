@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 import zenoh
 
-from handarm.net import free_port
 from handarm.protocol import codec, keys
 from handarm.protocol import messages as m
 from handarm.protocol import session as zs
+from handarm.runtime.net import free_port
 
 DEPLOYMENT = "bustest"
 STATE = keys.stream("ctrl/{controller}/state")

@@ -17,8 +17,8 @@ import pytest
 from test_realtime import needs_rt  # tests/bus is on the path
 
 from handarm.cli import main
-from handarm.deploy import stalls
-from handarm.deploy.processes import Process
+from handarm.deploy.faults import stalls
+from handarm.deploy.system.processes import Process
 
 MS = 1_000_000
 SPINNER = """

@@ -1,7 +1,7 @@
 """The fault-injection suite: `handarm faults` on a real launched system, judged with numbers.
 
 One system (router, recorder, emulator, three boards; a secured bus, fault injection on) runs
-every scenario once (deploy/faults.py); each test checks one scenario's numbers from the
+every scenario once (deploy/faults/suite.py); each test checks one scenario's numbers from the
 recording. On CI's shared cores the thresholds are widened within what the anchors allow (a
 100 ms watchdog, EtherCAT's default; a 5 Hz heartbeat, 700 ms timeout; stale forces after 25
 cycles); the criteria follow the configuration, so they hold at the benchmark's 20 ms too
@@ -19,8 +19,9 @@ import pytest
 
 from handarm import config
 from handarm.cli import main
-from handarm.deploy import faults, judge, recording
-from handarm.deploy.launch import timing_overrides
+from handarm.deploy.faults import judge, suite
+from handarm.deploy.record import reader
+from handarm.deploy.system.launch import timing_overrides
 
 CI = ("emulator.watchdog_s=0.1", "emulator.setpoint_max_age_s=0.05", "bus.heartbeat_hz=5.0",
       "supervisor.kinematics.forces_max_age=25")
@@ -33,8 +34,8 @@ def out(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="module")
 def run(out: Path) -> dict[str, judge.Result]:
-    names = [n for n in faults.SCENARIOS if n not in faults.PARTITIONS]  # test_partition.py
-    results, error = faults.run_faults(names, None, list(CI), out, progress=False)
+    names = [n for n in suite.SCENARIOS if n not in suite.PARTITIONS]  # test_partition.py
+    results, error = suite.run_faults(names, None, list(CI), out, progress=False)
     assert error is None, error
     by_name = {r.name: r for r in results}
     assert len(by_name) == len(results) == len(names) + 1  # + between scenarios
@@ -44,7 +45,7 @@ def run(out: Path) -> dict[str, judge.Result]:
 @pytest.fixture(scope="module")
 def cfg() -> config.Config:
     base = config.load(None, list(CI))
-    return config.load(None, [*faults.OVERRIDES, *timing_overrides(base), *CI])
+    return config.load(None, [*suite.OVERRIDES, *timing_overrides(base), *CI])
 
 
 def _ticks_after(r: judge.Result) -> int:
@@ -95,13 +96,13 @@ def test_stale_reordered_duplicated_and_corrupted_commands_are_counted(
     # Every one of a fixed count was sent (at up to 1 kHz, slower on a loaded machine) and
     # the controllers counted at least 90 % of them refused (a DROP stream may lose a few).
     infeasible = run["infeasible commands"]
-    each = faults.INFEASIBLE_EACH
+    each = suite.INFEASIBLE_EACH
     assert f"{5 * each} sent" in infeasible.detail, infeasible.detail
     assert _count(infeasible, "rejected_limits") >= int(0.9 * 3 * each)  # 3 kinds
     assert _count(infeasible, "rejected_invalid") >= int(0.9 * 2 * each)  # NaN, Inf
     # 3 controllers x HOSTILE_EACH rounds; 5 of the 6 payloads reach them (not the oversized)
     hostile = run["hostile payloads"]
-    assert _count(hostile, "rejected_invalid") >= int(0.9 * 3 * faults.HOSTILE_EACH * 5 / 6)
+    assert _count(hostile, "rejected_invalid") >= int(0.9 * 3 * suite.HOSTILE_EACH * 5 / 6)
 
 
 def test_force_faults_hold_the_system_within_their_cycles(run: dict[str, judge.Result],
@@ -150,7 +151,7 @@ def test_the_recorder_lost_almost_nothing(run: dict[str, judge.Result], out: Pat
     41,827 messages there, everything for 0.7-5.5 s at a time), its losses are the host's:
     reported by `handarm faults`, not bounded here. With its reception at SCHED_FIFO 1 a noisy
     host's run lost 139 of 646,953 in the other windows."""
-    written = recording.stats(out / "recording.mcap")["totals"]["messages"]
+    written = reader.stats(out / "recording.mcap")["totals"]["messages"]
     lost = {n: r.messages_lost for n, r in run.items()
             if r.messages_lost and _longest_host_stall_ms(r) < HOST_STALL_MS}
     assert sum(lost.values()) <= max(50, written // 1000), (written, lost)

@@ -10,8 +10,9 @@ import pytest
 from test_faults import CI  # tests/fault is on the path
 
 from handarm import config
-from handarm.deploy import faults, netns
-from handarm.deploy.launch import timing_overrides
+from handarm.deploy.faults import suite
+from handarm.deploy.system import netns
+from handarm.deploy.system.launch import timing_overrides
 
 WHY = netns.unavailable()
 pytestmark = pytest.mark.skipif(WHY is not None, reason=f"network namespaces: {WHY}")
@@ -29,7 +30,7 @@ PARTITION = (*(o for o in CI if not o.startswith(("emulator.watchdog_s",
 def test_partitions_trip_the_watchdog_at_its_tick_and_nothing_stale_follows(
         tmp_path_factory: pytest.TempPathFactory) -> None:
     out = tmp_path_factory.mktemp("partition") / "run"
-    results, error = faults.run_faults(list(faults.PARTITIONS), None, list(PARTITION), out,
+    results, error = suite.run_faults(list(suite.PARTITIONS), None, list(PARTITION), out,
                                        partition=True, progress=False)
     assert error is None, error
     cfg = config.load(None, [*timing_overrides(config.load(None, list(PARTITION))),

@@ -7,8 +7,8 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from handarm.deploy.launch import System
-from handarm.deploy.operator import Operator
+from handarm.deploy.ops.operator import Operator
+from handarm.deploy.system.launch import System
 from handarm.protocol import session
 
 TIMEOUT_S = 4.0

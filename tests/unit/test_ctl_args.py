@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 
 from handarm.cli import main
-from handarm.deploy import ctl
-from handarm.net import free_port
+from handarm.deploy.ops import ctl
+from handarm.runtime.net import free_port
 
 
 def _error(capsys: pytest.CaptureFixture[str], argv: list[str]) -> str:

@@ -1,4 +1,4 @@
-"""Injected faults of the emulated hardware (servo_emulator/faults.py), counted in ticks.
+"""Injected faults of the emulated hardware (servo_emulator/hardware_faults.py), counted in ticks.
 
 Sensor faults do not touch the plant, so a twin Hardware without the fault gives the live
 readings bit for bit: every unaffected sample must equal the twin's.
@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from handarm.kinematics.contact import Plane
-from handarm.protocol.faults import FaultSpec, FaultSpecError
+from handarm.protocol.fault_spec import FaultSpec, FaultSpecError
 from handarm.servo_emulator.hardware import JOINTS, EmulatorParams, Hardware
 from handarm.servo_emulator.sensors import Reading
 

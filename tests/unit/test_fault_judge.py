@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from handarm import config
-from handarm.deploy.judge import Window, _hold_checks, _longest_gap
+from handarm.deploy.faults.judge import Window, _hold_checks, _longest_gap
 
 CFG = config.load()
 TICK_S = CFG.emulator.tick_s

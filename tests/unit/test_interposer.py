@@ -14,7 +14,7 @@ import pytest
 import zenoh
 
 from handarm.protocol import interposer, keys
-from handarm.protocol.faults import FaultSpec, FaultSpecError
+from handarm.protocol.fault_spec import FaultSpec, FaultSpecError
 from handarm.protocol.interposer import REORDER_WAIT_S, Interposer, MessageFault
 
 SETPOINT = "sys/setpoint"  # published by kinematics

@@ -1,4 +1,5 @@
-"""The Pinocchio peer of `handarm bench solver` (sim/peer.py) against our kinematics.
+"""The Pinocchio peer of `handarm bench solver` (deploy/bench/pinocchio_peer.py) against our
+kinematics.
 
 The peer tests need the optional `pin` extra and are skipped without it; the tests of the
 absent case (lazy import, None, a clear description) always run.
@@ -15,10 +16,10 @@ from types import ModuleType
 import numpy as np
 import pytest
 
+from handarm.deploy.bench import pinocchio_peer
 from handarm.kinematics import gains, models, solver
 from handarm.kinematics.models import Model, TaskKind
 from handarm.kinematics.solver import Reference, SolverParams
-from handarm.sim import peer
 
 ALL = models.names()
 SERIAL = ("planar4", "puma560", "salisbury-finger", "puma-finger")
@@ -54,7 +55,7 @@ def _configs(m: Model, seed: int, count: int = N_CONFIGS) -> Iterator[np.ndarray
 
 
 def _peer(name: str) -> Model:
-    p = peer.pinocchio_model(name)
+    p = pinocchio_peer.pinocchio_model(name)
     assert p is not None
     return p
 
@@ -73,7 +74,7 @@ def test_peer_has_our_model_data(pin: ModuleType, name: str) -> None:
         np.testing.assert_array_equal(getattr(theirs, field), getattr(ours, field))
     pm = theirs.pin_model  # type: ignore[attr-defined]
     assert (pm.nq, pm.nv, pm.njoints) == (ours.n, ours.n, ours.n + 1)
-    assert peer.pinocchio_model(name) is theirs  # built once
+    assert pinocchio_peer.pinocchio_model(name) is theirs  # built once
 
 
 @pytest.mark.parametrize("name", ALL)
@@ -143,8 +144,8 @@ def test_peer_rejects_foreign_buffers(pin: ModuleType) -> None:
 
 
 def test_describe_names_pinocchio(pin: ModuleType) -> None:
-    assert peer.available()
-    assert f"pinocchio {pin.__version__}" in peer.describe()
+    assert pinocchio_peer.available()
+    assert f"pinocchio {pin.__version__}" in pinocchio_peer.describe()
 
 
 # ---------------------------------------------------------------- without Pinocchio
@@ -152,19 +153,20 @@ def test_describe_names_pinocchio(pin: ModuleType) -> None:
 
 def test_without_pinocchio_there_is_no_peer(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setitem(sys.modules, "pinocchio", None)  # `import pinocchio` now fails
-    peer._pinocchio.cache_clear()
+    pinocchio_peer._pinocchio.cache_clear()
     try:
-        assert not peer.available()
-        assert peer.pinocchio_model("puma560") is None
-        assert "not installed" in peer.describe() and "[pin]" in peer.describe()
+        assert not pinocchio_peer.available()
+        assert pinocchio_peer.pinocchio_model("puma560") is None
+        assert "not installed" in pinocchio_peer.describe() and "[pin]" in pinocchio_peer.describe()
         with pytest.raises(ModuleNotFoundError, match="not installed"):
-            peer.to_pinocchio(models.get("puma560"))
+            pinocchio_peer.to_pinocchio(models.get("puma560"))
     finally:
-        peer._pinocchio.cache_clear()
+        pinocchio_peer._pinocchio.cache_clear()
 
 
 def test_importing_handarm_does_not_import_pinocchio() -> None:
-    code = ("import sys, handarm.cli, handarm.sim.bench, handarm.sim.peer; "
+    code = ("import sys, handarm.cli, handarm.deploy.bench.solver_step, "
+            "handarm.deploy.bench.pinocchio_peer; "
             "assert 'pinocchio' not in sys.modules, 'pinocchio imported eagerly'")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=120)

@@ -1,4 +1,4 @@
-"""The recorder's queue at a stop (deploy/recorder.py): written for a bounded time, the rest
+"""The recorder's queue at a stop (deploy/record/recorder.py): written for a bounded time, the rest
 counted, the file always finished."""
 
 from __future__ import annotations
@@ -11,7 +11,8 @@ from pathlib import Path
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from handarm.deploy import judge, recorder, recording
+from handarm.deploy.faults import judge
+from handarm.deploy.record import reader, recorder
 from handarm.protocol import codec, keys
 from handarm.protocol import messages as msg
 
@@ -55,7 +56,7 @@ def test_the_judge_counts_the_unwritten_as_lost_in_the_last_window(tmp_path: Pat
         rec.queue.extend((key, enc.encode({"period_ms": 50.0}, t_ns=10**9 + i), 10**9 + i)
                          for i in range(recorder.BATCH + 7))
         assert rec.drain_for(0.0) == 7
-        writer.add_metadata(recording.METADATA, recording.to_metadata(rec.stats()))
+        writer.add_metadata(reader.METADATA, reader.to_metadata(rec.stats()))
         writer.finish()
     marks = [judge.Mark("first", "nothing", 0, 0, 10**9 + 10),
              judge.Mark("no fault", "nothing", 10**9 + 10, 10**9 + 10, 2 * 10**9)]

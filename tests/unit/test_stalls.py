@@ -1,4 +1,4 @@
-"""The CPU stall probe's pure parts (deploy/stalls.py): a stall's kind, the lateness
+"""The CPU stall probe's pure parts (deploy/faults/stalls.py): a stall's kind, the lateness
 percentiles, the probe's file, which host stalls came before a time; and the judge naming
 the host stall before a false fault."""
 
@@ -10,9 +10,9 @@ from pathlib import Path
 import pytest
 
 from handarm import config
-from handarm.deploy import stalls
-from handarm.deploy.judge import Mark, Window, _stalls_seen
-from handarm.deploy.stalls import BIN_NS, BINS, Stall, Summary
+from handarm.deploy.faults import stalls
+from handarm.deploy.faults.judge import Mark, Window, _stalls_seen
+from handarm.deploy.faults.stalls import BIN_NS, BINS, Stall, Summary
 
 MS = 1_000_000
 

@@ -9,9 +9,9 @@ from handarm import config
 from handarm.kinematics import models
 from handarm.sim import runner
 from handarm.sim.scenarios import puma_finger_line
+from handarm.supervisor.board_params import ForceAcqParams, ServoCommParams
 from handarm.supervisor.force_acq import FAULT, ForceFilter, sensor_frames
-from handarm.supervisor.kinematics import Kinematics, decimation
-from handarm.supervisor.params import ForceAcqParams, ServoCommParams
+from handarm.supervisor.kinematics_board import Kinematics, decimation
 from handarm.supervisor.servo_comm import Assembly, SetpointGuard, Supervisor
 from handarm.supervisor.task import Task, TaskError, parse, to_toml
 

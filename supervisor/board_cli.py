@@ -4,15 +4,16 @@ from __future__ import annotations
 
 import argparse
 
-from handarm import config, log
+from handarm import config
+from handarm.config import add_config_options
 from handarm.protocol import session
-from handarm.signals import StopFlag
-from handarm.sim.cli import add_config_options
+from handarm.runtime import log
+from handarm.runtime.signals import StopFlag
 
-from . import force_acq, kinematics, servo_comm
+from . import force_acq, kinematics_board, servo_comm
 
 BOARDS = {"servo_comm": servo_comm.run, "force_acq": force_acq.run,
-          "kinematics": kinematics.run}
+          "kinematics": kinematics_board.run}
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -2,7 +2,7 @@
 
 Every process of the hardware and the boards has one. It refuses every command unless the
 process runs with fault injection enabled (`faults.enabled`); otherwise it parses the
-FaultSpec (protocol/faults.py), hands it to the process's `apply` (the interposer for
+FaultSpec (protocol/fault_spec.py), hands it to the process's `apply` (the interposer for
 message faults, the emulated hardware for sensor and controller faults) and answers with
 what was injected, or why not, on `fault/reply/<role>`. `poll` is called from a loop of the
 process that has time to spare (never blocks).
@@ -19,7 +19,7 @@ import zenoh
 from . import keys, session
 from . import messages as msg
 from .codec import DecodeStats, Encoder
-from .faults import FaultSpec, FaultSpecError, parse
+from .fault_spec import FaultSpec, FaultSpecError, parse
 
 Apply = Callable[[FaultSpec], str]
 

@@ -35,23 +35,30 @@ import numpy as np
 import zenoh
 
 from handarm import config
+from handarm.config import add_config_options
 from handarm.console import ProgressLine
+from handarm.deploy.ops.operator import Operator, client_config
+from handarm.deploy.system import netns
+from handarm.deploy.system.launch import (
+    LaunchError,
+    System,
+    check_timing,
+    compile_kernels,
+    timing_overrides,
+)
+from handarm.deploy.system.processes import Process
 from handarm.kinematics import models
 from handarm.protocol import codec, credentials, keys, session
 from handarm.protocol import messages as msg
-from handarm.protocol.faults import FaultSpec
+from handarm.protocol.fault_spec import FaultSpec
 from handarm.protocol.heartbeat import TIMEOUT_PERIODS
-from handarm.signals import StopFlag
-from handarm.sim.cli import add_config_options
+from handarm.runtime.signals import StopFlag
 from handarm.supervisor.rate import decimation
 from handarm.supervisor.task import Task, to_toml
 
-from . import netns, stalls
+from . import stalls
 from .injector import Injector
 from .judge import STALLS, Mark, Result, judge_run, text
-from .launch import LaunchError, System, check_timing, compile_kernels, timing_overrides
-from .operator import Operator, client_config
-from .processes import Process
 
 OVERRIDES = ("emulator.held_object=false", "faults.enabled=true")
 SETPOINTS = "ctrl/{controller}/setpoint"

@@ -1,6 +1,6 @@
 """Injecting faults into a running system: over the bus, and by signals to its processes.
 
-`Injector` sends FaultSpecs (protocol/faults.py) on `fault/<role>` to the process that
+`Injector` sends FaultSpecs (protocol/fault_spec.py) on `fault/<role>` to the process that
 applies them (the publisher of a message stream; the emulator for sensor and controller
 faults) and waits for its answer on `fault/reply/<role>`: only a process started with
 fault injection enabled accepts (`handarm launch --faults`). On a secured bus it logs in as
@@ -28,7 +28,7 @@ import zenoh
 from handarm.protocol import keys, session
 from handarm.protocol import messages as msg
 from handarm.protocol.codec import DecodeStats, Encoder
-from handarm.protocol.faults import FaultSpec
+from handarm.protocol.fault_spec import FaultSpec
 
 SIGNALS = {"kill": signal.SIGKILL, "stop": signal.SIGSTOP, "cont": signal.SIGCONT}
 REQUESTS = "requests"  # the launch's request directory, inside its run directory

@@ -1,6 +1,6 @@
 """The fault suite's judge: each scenario's time window of the recording, judged with numbers.
 
-`handarm faults` (faults.py) runs the scenarios and writes marks.json (`Mark`: each
+`handarm faults` (suite.py) runs the scenarios and writes marks.json (`Mark`: each
 scenario's window and what to judge it by); once the system has stopped, the recording is
 read once (`read_windows`) and each window judged (`judge`): whether a fault was detected and
 how fast, in ms from the injection and in servo ticks from the scenario's reference event;
@@ -26,10 +26,11 @@ import numpy as np
 
 from handarm import config
 from handarm.console import table
+from handarm.deploy.record import reader
 from handarm.kinematics import models
 from handarm.protocol import messages as msg
 
-from . import recording, stalls
+from . import stalls
 
 HEADER_KEYS = {"t_ns", "seq", "sender", "epoch"}
 Event = dict[str, Any]  # a recorded message (its tick and t_ns)
@@ -87,7 +88,7 @@ def read_windows(path: Path, marks: list[Mark]) -> list[Window]:
     marks = sorted(marks, key=lambda m: m.t0_ns)
     starts = [m.t0_ns for m in marks]
     windows = [Window() for _ in marks]
-    for topic, _, m in recording.messages(path):
+    for topic, _, m in reader.messages(path):
         if not m.keys() >= HEADER_KEYS:
             continue  # a liveliness token's put or delete, a corrupted message
         i = bisect.bisect_right(starts, m["t_ns"]) - 1
@@ -423,7 +424,7 @@ def judge_run(out: Path) -> list[Result]:
             r.detail = f"{unreadable}; {r.detail}"[:DETAIL_CHARS]
     # what the recorder still had queued at its stop and could not write in time: the newest
     # messages, so the last window's
-    unwritten = recording.stats(out / "recording.mcap")["totals"].get("unwritten", 0)
+    unwritten = reader.stats(out / "recording.mcap")["totals"].get("unwritten", 0)
     if unwritten and results:
         last = results[-1]
         last.messages_lost += unwritten

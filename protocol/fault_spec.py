@@ -1,12 +1,12 @@
 """What a fault injection asks for: `FaultSpec`, carried as JSON in a FaultCommand.
 
-`handarm inject` (deploy/inject.py) sends one to the process that applies it, on
+`handarm inject` (deploy/faults/inject.py) sends one to the process that applies it, on
 `fault/<role>`; a process acts on it only if it was started with fault injection enabled
 (`faults.enabled`), and answers on `fault/reply/<role>`. Three kinds:
 
 - message: at the publisher of `stream` (protocol/interposer.py): drop, delay, duplicate,
   reorder or corrupt its outgoing messages;
-- sensor: in the emulator's force sensors (servo_emulator/faults.py): frozen, nan, spike,
+- sensor: in the emulator's force sensors (servo_emulator/hardware_faults.py): frozen, nan, spike,
   saturation, bias_drift, noise;
 - controller: in one emulated controller: freeze (its state and status stop), encoder_glitch.
 

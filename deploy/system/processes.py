@@ -16,7 +16,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from handarm.procstat import cpu_seconds
+from handarm.runtime.procstat import cpu_seconds
 
 # -X faulthandler: a process that ignores SIGTERM gets SIGABRT, which dumps every thread's
 # Python stack into its log before it is killed (see Process.stop)

@@ -6,9 +6,9 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from handarm import log, realtime
 from handarm.protocol import acl, credentials, session
-from handarm.signals import StopFlag
+from handarm.runtime import log, realtime
+from handarm.runtime.signals import StopFlag
 
 
 def register(sub: argparse._SubParsersAction) -> None:

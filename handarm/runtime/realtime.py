@@ -8,7 +8,7 @@ emulator's heartbeat went silent for 671 ms while kinematics warmed up). Threads
 kernel applies it to every clone, threads too, and the loops' threads ran at normal
 scheduling; the loop processes start no other program). The tools stay at normal scheduling:
 they must never take a CPU from the loop. The recorder's reception runs at SCHED_FIFO 1, below
-every loop, and its writer at normal scheduling (deploy/recorder.py, CAPTURE_PRIORITY).
+every loop, and its writer at normal scheduling (deploy/record/recorder.py, CAPTURE_PRIORITY).
 
 Why: with normal scheduling (even at nice -10) a message waits behind whatever else runs on
 its CPU (the recorder, a compiler, a test) for up to a scheduler tick (4 ms here) per hop.

@@ -50,7 +50,7 @@ from handarm.kinematics.solver import Diagnostics, Reference, SolverParams
 from handarm.protocol import keys, session
 from handarm.protocol import messages as msg
 from handarm.protocol.codec import DecodeStats, Encoder
-from handarm.signals import StopFlag
+from handarm.runtime.signals import StopFlag
 
 from . import board
 from .rate import RateGate, decimation

@@ -33,12 +33,11 @@ import numpy as np
 import zenoh
 
 from handarm.console import table
-from handarm.net import free_port, wait_listening
+from handarm.deploy.record import reader
+from handarm.deploy.system.processes import Process
 from handarm.protocol import keys, session
-from handarm.signals import StopFlag
-
-from . import recording
-from .processes import Process
+from handarm.runtime.net import free_port, wait_listening
+from handarm.runtime.signals import StopFlag
 
 STAMP_HZ = 200
 BULK_PER_STAMP = 5  # `truth` puts per stamp: 1 kHz
@@ -158,7 +157,7 @@ def _run(zp: zenoh.Session, zl: zenoh.Session, endpoint: str, out: Path, deploym
         if stop:  # never leave it stopped: SIGTERM would wait
             os.kill(recorder.pid, signal.SIGCONT)
         code = recorder.stop()
-    channels = recording.stats(recording_path)["channels"]
+    channels = reader.stats(recording_path)["channels"]
     got = {k: channels.get(k, {}).get("messages", 0) + channels.get(k, {}).get("undecodable", 0)
            for k in sent}
     lat = np.fromiter(stamps.latency_ms.values(), dtype=float)

@@ -39,11 +39,10 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from handarm import log, realtime
 from handarm.console import ProgressLine, table
-from handarm.signals import StopFlag
-
-from .processes import Process
+from handarm.deploy.system.processes import Process
+from handarm.runtime import log, realtime
+from handarm.runtime.signals import StopFlag
 
 # The probes' priority beside a running system: above every normal task (a probe at normal
 # scheduling waited behind the recorder and the tools: 1,191 "guest" stalls in a minute),

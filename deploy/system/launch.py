@@ -32,19 +32,20 @@ from pathlib import Path
 from typing import Any
 
 from handarm import config
+from handarm.config import add_config_options
 from handarm.console import ProgressLine
-from handarm.net import free_port, wait_listening, wait_socket
+from handarm.deploy.faults.injector import REQUESTS
+from handarm.deploy.ops.operator import Operator, client_config
+from handarm.deploy.record import report
 from handarm.protocol import credentials, session
+from handarm.runtime.net import free_port, wait_listening, wait_socket
+from handarm.runtime.signals import StopFlag
 from handarm.servo_emulator import process as emulator
-from handarm.signals import StopFlag
-from handarm.sim.cli import add_config_options
-from handarm.supervisor import force_acq, kinematics
+from handarm.supervisor import force_acq, kinematics_board
 from handarm.supervisor.task import to_toml
 
-from . import report, scenarios
-from .injector import REQUESTS
+from . import launch_scenarios
 from .netns import Host
-from .operator import Operator, client_config
 from .processes import Process
 
 BOARDS = ("servo_comm", "force_acq", "kinematics")
@@ -283,7 +284,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("launch", help="run the whole system (router, hardware, 3 boards, "
                        "recorder) through one scenario",
                        description=__doc__.split("\n\n")[0])
-    p.add_argument("--scenario", default="puma-finger-line", choices=list(scenarios.SCENARIOS))
+    p.add_argument("--scenario", default="puma-finger-line",
+                   choices=list(launch_scenarios.SCENARIOS))
     p.add_argument("--duration", type=float, metavar="S",
                    help="run the task this long (default: the scenario's own length; hold: "
                    "until Ctrl-C)")
@@ -338,7 +340,7 @@ def launch(scenario: str, config_path: Path | None, overrides: Sequence[str], ou
     credentials file, created if missing; `tls`: TLS links; `faults`: fault injection
     enabled (an interactive scenario then survives a process's death)."""
     base = config.load(config_path, overrides)
-    sc = scenarios.build(scenario, base)
+    sc = launch_scenarios.build(scenario, base)
     all_overrides = [*sc.overrides, *timing_overrides(base),
                      *(["faults.enabled=true"] if faults else []), *overrides]
     cfg = config.load(config_path, all_overrides)
@@ -427,7 +429,7 @@ def compile_kernels(cfg: config.Config, log: logging.Logger) -> None:
              "about a minute, once)")
     emulator.warm_up(cfg)
     force_acq.warm_up()
-    kinematics.warm_up(replace(cfg.solver, dt=1.0 / cfg.supervisor.kinematics.rate_hz))
+    kinematics_board.warm_up(replace(cfg.solver, dt=1.0 / cfg.supervisor.kinematics.rate_hz))
     log.info("kernels ready in %.1f s", time.monotonic() - started)
 
 
@@ -469,7 +471,7 @@ def check_timing(cfg: config.Config) -> None:
                          "lower the rate to match")
 
 
-def _run_task(system: System, op: Operator, sc: scenarios.BusScenario,
+def _run_task(system: System, op: Operator, sc: launch_scenarios.BusScenario,
               duration: float | None, stop: StopFlag, line: ProgressLine | None) -> None:
     """Send the scenario's task and watch it for `duration` (task time; wall-clock time for
     an interactive scenario, which a signal ends normally when `duration` is None)."""

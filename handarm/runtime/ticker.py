@@ -10,7 +10,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
-from handarm.signals import StopFlag
+from handarm.runtime.signals import StopFlag
 
 
 def run_ticks(period_ns: int, step: Callable[[], None], stop: StopFlag,

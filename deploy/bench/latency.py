@@ -24,13 +24,13 @@ from pathlib import Path
 from typing import Any
 
 from handarm import config
+from handarm.config import add_config_options
 from handarm.console import table
-from handarm.sim.cli import add_config_options
+from handarm.deploy.record.hops import HOPS, percentiles_us
+from handarm.deploy.system.launch import NICE, System, launch
 from handarm.supervisor.rate import decimation
 
-from . import baseline
-from .latency import HOPS, percentiles_us
-from .launch import NICE, System, launch
+from . import relay
 
 
 def register_bench(sub: argparse._SubParsersAction) -> None:
@@ -73,7 +73,7 @@ def measure(rate: float, duration: float, config_path: Path | None, overrides: l
         if progress:
             print(f"baseline: a pure relay over the same hops for {duration:g} s",
                   flush=True)
-        b = baseline.run(system.endpoint, out / "baseline", rate, duration,
+        b = relay.run(system.endpoint, out / "baseline", rate, duration,
                          cfg.emulator.tick_s, NICE, system.mesh_dir, cfg.realtime.priority)
         return {"baseline": {**percentiles_us(b.samples["end_to_end"]),
                              "hops": {h: percentiles_us(b.samples[h]) for h in HOPS},

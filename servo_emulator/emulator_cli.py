@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import argparse
 
-from handarm import config, log
+from handarm import config
+from handarm.config import add_config_options
 from handarm.protocol import session
-from handarm.signals import StopFlag
-from handarm.sim.cli import add_config_options
+from handarm.runtime import log
+from handarm.runtime.signals import StopFlag
 
 from . import process
 

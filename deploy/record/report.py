@@ -33,8 +33,8 @@ from handarm.sim.metrics import run_metrics
 from handarm.sim.runner import RunLog, RunSpec
 from handarm.supervisor.task import MODEL_JOINTS, parse
 
-from . import recording
-from .latency import LatencyJoin
+from . import reader
+from .hops import LatencyJoin
 
 FLAGS = ("latched", "stuck", "damped")
 
@@ -51,7 +51,7 @@ def _read(path: Path) -> dict[str, Any]:
     status: dict[str, dict[str, Any]] = {}
     tasks: list[str] = []
     join = LatencyJoin()
-    for topic, _, m in recording.messages(path):
+    for topic, _, m in reader.messages(path):
         kind = topic.split("/", 2)[2]
         join.add(topic, m)
         if kind == "sys/diag":
@@ -141,7 +141,7 @@ def summarise(path: Path, plots_dir: Path | None = None,
     if not path.exists():
         raise ReportError(f"{path}: no such recording")
     try:
-        stats = recording.stats(path)
+        stats = reader.stats(path)
         data = _read(path)
     except ValueError as e:
         raise ReportError(str(e)) from None

@@ -24,7 +24,7 @@ from handarm.kinematics import gains, models, solver
 from handarm.kinematics.models import Model
 from handarm.kinematics.solver import Reference, SolverParams
 
-from . import peer
+from . import pinocchio_peer
 
 
 def _all_terms(inputs: gains.GainInputs, state: gains.LatchState,
@@ -77,7 +77,7 @@ def bench(names: list[str], steps: int, progress: ProgressLine | None) -> dict[s
     for name in names:
         ours = _stats(time_steps(models.get(name), steps, progress and (
             lambda f, n=name: progress.update(f"bench {n}", f))))
-        peer_model = peer.pinocchio_model(name)
+        peer_model = pinocchio_peer.pinocchio_model(name)
         if peer_model is None:
             ours.update(peer_median_us=None, ratio=None)
         else:
@@ -88,7 +88,7 @@ def bench(names: list[str], steps: int, progress: ProgressLine | None) -> dict[s
         if progress:
             progress.update(f"bench {name}", 1.0)
         results[name] = ours
-    return {"models": results, "steps": steps, "peer": peer.describe()}
+    return {"models": results, "steps": steps, "peer": pinocchio_peer.describe()}
 
 
 def register_bench(sub: argparse._SubParsersAction) -> None:

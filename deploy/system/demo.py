@@ -17,10 +17,11 @@ from pathlib import Path
 from typing import Any
 
 from handarm import config
+from handarm.config import add_config_options
 from handarm.console import ProgressLine, table
-from handarm.sim.cli import add_config_options, summary
 from handarm.sim.experiment import run_scenario
 from handarm.sim.scenarios import SCENARIOS as SIMULATIONS
+from handarm.sim.sim_cli import summary
 
 from .launch import launch
 

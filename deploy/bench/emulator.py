@@ -20,11 +20,11 @@ from typing import Any
 import numpy as np
 
 from handarm.console import ProgressLine, table
-from handarm.net import free_port, wait_listening
-from handarm.procstat import cpu_seconds
 from handarm.protocol import keys, session
 from handarm.protocol import messages as msg
 from handarm.protocol.codec import DecodeStats, Encoder
+from handarm.runtime.net import free_port, wait_listening
+from handarm.runtime.procstat import cpu_seconds
 
 DEPLOYMENT = "bench"
 

@@ -21,9 +21,11 @@ import argparse
 import os
 from pathlib import Path
 
+from handarm.deploy.ops.ctl import RUNS, add_target_arguments, find_system
+from handarm.deploy.ops.operator import client_config
 from handarm.protocol import keys, session
 from handarm.protocol import messages as msg
-from handarm.protocol.faults import (
+from handarm.protocol.fault_spec import (
     CONTROLLER_ACTIONS,
     MESSAGE_ACTIONS,
     SENSOR_ACTIONS,
@@ -31,9 +33,7 @@ from handarm.protocol.faults import (
     FaultSpec,
 )
 
-from .ctl import RUNS, add_target_arguments, find_system
 from .injector import SIGNALS, InjectError, Injector, request_restart, signal_process
-from .operator import client_config
 
 PROCESSES = ("emulator", "servo_comm", "force_acq", "kinematics", "recorder")
 

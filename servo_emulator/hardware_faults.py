@@ -1,4 +1,4 @@
-"""Fault models of the emulated hardware: protocol/faults.py's sensor and controller faults.
+"""Fault models of the emulated hardware: protocol/fault_spec.py's sensor and controller faults.
 
 Pure and tick-driven (no I/O, no clock): time is counted in servo ticks. A fault injected
 before tick T may affect ticks T, T+1, ...; `duration_s` is round(duration_s / tick_s) ticks
@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from handarm.protocol.faults import FaultSpec, FaultSpecError
+from handarm.protocol.fault_spec import FaultSpec, FaultSpecError
 
 from .sensors import Reading, SensorParams
 

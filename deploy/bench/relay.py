@@ -32,21 +32,20 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from handarm import config, log
-from handarm.net import wait_socket
+from handarm import config
+from handarm.deploy.ops.operator import Operator
+from handarm.deploy.system.processes import Process
 from handarm.protocol import keys, session
 from handarm.protocol import messages as msg
 from handarm.protocol.codec import Encoder
+from handarm.runtime import log
+from handarm.runtime.net import wait_socket
+from handarm.runtime.signals import StopFlag
+from handarm.runtime.ticker import run_ticks
 from handarm.servo_emulator.process import SENDER as EMULATOR
-from handarm.signals import StopFlag
-from handarm.supervisor import board
-from handarm.supervisor import kinematics as kinematics_board
+from handarm.supervisor import board, kinematics_board
 from handarm.supervisor import servo_comm as servo_comm_board
 from handarm.supervisor.rate import decimation
-from handarm.ticker import run_ticks
-
-from .operator import Operator
-from .processes import Process
 
 DEPLOYMENT = "baseline"
 # relay role -> the real process it mirrors (the role of its proc/<role>/alive token)

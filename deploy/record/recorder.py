@@ -11,7 +11,7 @@ and publish time = receive time and sequence = the header's seq (modulo 2^32: MC
 `invalid`; a payload that is not a msgpack map is counted `undecodable` and not written. Per
 channel and per sender it counts sequence gaps, stale/duplicate and new-epoch messages
 (`codec.SeqTracker`). On every exit path it drains what is queued, writes the counts (metadata
-record `recording.METADATA` and the sidecar FILE.mcap.json), finishes the file (summary and
+record `reader.METADATA` and the sidecar FILE.mcap.json), finishes the file (summary and
 indexes) and closes the session.
 """
 
@@ -37,15 +37,16 @@ import orjson
 import zenoh
 from mcap.writer import CompressionType, Writer
 
-from handarm import config, log, realtime
+from handarm import config
+from handarm.config import add_config_options
 from handarm.protocol import codec, keys, session
 from handarm.protocol import messages as msg
 from handarm.protocol.jsonschema import json_schema
 from handarm.protocol.schema import Schema
-from handarm.signals import StopFlag
-from handarm.sim.cli import add_config_options
+from handarm.runtime import log, realtime
+from handarm.runtime.signals import StopFlag
 
-from . import recording
+from . import reader
 
 ROLE = "recorder"
 # zstd (mcap's default): 1.4 ms of one core per MB of JSON, 11:1 on a launch's recording (lz4:
@@ -257,7 +258,7 @@ class Recorder:
             ch.new_epochs += 1
 
     def stats(self) -> dict[str, Any]:
-        """{"deployment", "totals", "channels": {topic: counts}} (recording.py's format)."""
+        """{"deployment", "totals", "channels": {topic: counts}} (reader.py's format)."""
         channels = {k: ch.stats() for k, ch in sorted(self._channels.items())}
         totals = {name: sum(c[name] for c in channels.values()) for name in (
             "messages", "sequence_gaps", "stale", "new_epochs", "undecodable", "invalid")}
@@ -292,7 +293,7 @@ def _create(out: Path) -> IO[bytes]:
 def _close(rec: Recorder, writer: Writer, out: Path) -> dict[str, Any]:
     """The counts into the file (metadata) and the sidecar; the file's summary and indexes."""
     stats = rec.stats()
-    writer.add_metadata(recording.METADATA, recording.to_metadata(stats))
+    writer.add_metadata(reader.METADATA, reader.to_metadata(stats))
     writer.finish()
     sidecar(out).write_text(json.dumps(stats, indent=2) + "\n", encoding="utf-8")
     return stats

@@ -1,5 +1,5 @@
 """`handarm sim SCENARIO`: one of the report's simulations in process (`handarm demo` runs them
-all, deploy/demo.py)."""
+all, deploy/system/demo.py)."""
 
 from __future__ import annotations
 
@@ -19,12 +19,6 @@ def default_out(name: str) -> Path:
     return Path("runs") / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}"
 
 
-def add_config_options(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", type=Path, metavar="FILE", help="TOML configuration file")
-    parser.add_argument("--set", dest="overrides", action="append", default=[],
-                        metavar="KEY=VALUE", help="override one configuration key (repeatable)")
-
-
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sim", help="run one of the report's simulations in process",
                        description="Run one of the report's simulations in process: "
@@ -35,7 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, metavar="DIR",
                    help="output directory (default: runs/SCENARIO-TIME)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON on stdout")
-    add_config_options(p)
+    config.add_config_options(p)
     p.set_defaults(func=cmd_sim)
 
 

@@ -1,0 +1,1 @@
+"""Benchmarks: `handarm bench NAME` measures; no test asserts a timing."""

@@ -1,0 +1,1 @@
+"""Steering a running system: the operator client and `handarm ctl`."""
