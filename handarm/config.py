@@ -20,10 +20,10 @@ from pathlib import Path
 from typing import Any
 
 from handarm.kinematics.contact import Plane
-from handarm.kinematics.solver import SolverParams
+from handarm.kinematics.solver_params import SolverParams
 from handarm.protocol import keys
 from handarm.runtime import realtime
-from handarm.servo_emulator.hardware import EmulatorParams
+from handarm.servo_emulator.emulator_params import EmulatorParams
 from handarm.supervisor.board_params import SupervisorParams
 
 

@@ -53,54 +53,7 @@ from . import gains, projectors
 from .force import force_reference
 from .linalg import damped_pinv, symmetric_eigenvalues
 from .models.base import Model, ModelData, TaskLayout
-
-LAMBDA_MODES = ("fixed", "feedforward", "adaptive")
-
-
-@dataclass(frozen=True)
-class SolverParams:
-    """Every gain of the algorithm. Units: SI, rad; rates in 1/s."""
-
-    dt: float = 1e-3  # T, the step period (s)
-    lambda_mode: str = "adaptive"  # fixed (eq. 9) | feedforward (eq. 8) | adaptive (eq. 11)
-    lam: float = 50.0  # lambda for fixed / feedforward (1/s, with K_E = 1)
-    ff_eps: float = 1e-8  # regulariser of eq. 8's denominator
-    K_E: float = 1.0  # task stiffness K_E on position and distance rows
-    orientation_length_m: float = 0.1  # orientation rows weigh K_E l^2: 1 rad ~ l metres
-    S: tuple[float, ...] | None = None  # eq. 11's diagonal S_n (None = identity)
-    behaviour: str = "finger-first"  # basic | finger-first | arm-only | finger-only
-    e_max: float = 2e-3  # eq. 20 |e|_max (m, motion rows)
-    mu: float = 1.0  # eq. 20 weight of dq
-    nu: float = 500.0  # eq. 20 weight of de (1/m)
-    beta: float = 1.0  # eq. 21
-    gamma: float = 1.0  # eq. 22
-    posture_gain: float = 3.0  # K of eq. 19 (1/s)
-    handover_time_s: float = 0.15  # latch rule, gains.py
-    sigma_threshold: float = 5e-3  # damp J^+ only below this singular value
-    damping_max: float = 1e-2  # damping at sigma = 0
-    velocity_limits: bool = True  # scale the whole step to respect qdot_max
-    stuck_ratio: float = 1e-3
-    stuck_error_m: float = 1e-4
-    escape_speed: float = 0.2  # rad/s
-    K_F: float = 2e-5  # force compliance (m/N)
-    force_ki: float = 250.0  # integral rate of the force loop (1/s)
-    force_lead_m: float = 5e-3  # anti-windup: max lead of the force reference (m)
-    step_cap: float = 1.0  # cap of the adaptive gain, x 1 / (T sigma_max^2); 0 = off
-
-    def __post_init__(self) -> None:
-        if self.lambda_mode not in LAMBDA_MODES:
-            raise ValueError(f"lambda_mode must be one of {LAMBDA_MODES}, got "
-                             f"{self.lambda_mode!r}")
-        for name in ("dt", "handover_time_s", "sigma_threshold", "e_max", "K_F", "K_E",
-                     "orientation_length_m"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        for name in ("lam", "ff_eps", "mu", "nu", "beta", "gamma", "posture_gain",
-                     "damping_max", "stuck_ratio", "stuck_error_m", "escape_speed",
-                     "force_ki", "force_lead_m"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
-        gains.policy(self.behaviour)
+from .solver_params import SolverParams
 
 
 @dataclass(frozen=True)

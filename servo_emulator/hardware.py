@@ -18,7 +18,7 @@ and a few `is None` (tens of ns).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -28,54 +28,24 @@ from handarm.protocol.fault_spec import FaultSpec, FaultSpecError
 
 from . import plant
 from .controller import Controller, ControllerConfig
+from .emulator_params import EmulatorParams
 from .hardware_faults import Faults
-from .sensors import ForceSensors, Reading, SensorParams
-from .world import HeldObject, World
+from .sensors import ForceSensors, Reading
+from .world import World
 
 JOINTS = {"puma": np.arange(0, 6), "hand_a": np.arange(6, 12), "hand_b": np.arange(12, 15)}
 
 
-@dataclass(frozen=True)
-class EmulatorParams:
-    """The [emulator] section of the configuration."""
-
-    tick_s: float = 1e-3  # servo period (1 kHz, the Unimation joint processors)
-    setpoint_period_s: float = 1e-3  # 0.028 reproduces the original LSI-11 period
-    watchdog_s: float = 0.02  # command timeout, 2-200 ms, never off
-    setpoint_max_age_s: float = 0.02  # an older set-point is stale (real time); 0: no check
-    arm_decel_rad_s2: float = 4.0  # SAFE_HOLD deceleration limit, Puma joints
-    hand_decel_rad_s2: float = 40.0  # SAFE_HOLD deceleration limit, hand joints
-    substeps: int = 10
-    gravity_compensation: bool = True
-    plane_contact: bool = True  # the [world.plane] surface
-    held_object: bool = True
-    object: HeldObject = field(default_factory=HeldObject)
-    sensors: SensorParams = field(default_factory=SensorParams)
-    start: tuple[float, ...] = ()  # 15 joint positions; empty: the hand-arm model's q0
-    status_hz: float = 10.0
-
-    def __post_init__(self) -> None:
-        if self.substeps < 1:
-            raise ValueError(f"substeps must be >= 1, got {self.substeps}")
-        if self.start and len(self.start) != 15:
-            raise ValueError(f"start must list 15 joint positions, got {len(self.start)}")
-        if not self.status_hz > 0:
-            raise ValueError(f"status_hz must be > 0, got {self.status_hz}")
-        for name in ("arm_decel_rad_s2", "hand_decel_rad_s2"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        self.controller_config("puma")  # validates the timing parameters
-
-    def controller_config(self, name: str) -> ControllerConfig:
-        """The controller `name`'s limits (from the hand-arm model and the plant) and timing."""
-        idx = JOINTS[name]
-        model, resolution = models.get("hand-arm"), plant.hand_arm_params().resolution
-        decel = self.arm_decel_rad_s2 if name == "puma" else self.hand_decel_rad_s2
-        return ControllerConfig(name=name, qlim=model.qlim[:, idx],
-                                qdot_max=model.qdot_max[idx], resolution=resolution[idx],
-                                decel_limit=np.full(len(idx), decel), tick_s=self.tick_s,
-                                setpoint_period_s=self.setpoint_period_s,
-                                watchdog_s=self.watchdog_s, max_age_s=self.setpoint_max_age_s)
+def controller_config(params: EmulatorParams, name: str) -> ControllerConfig:
+    """The controller `name`'s limits (from the hand-arm model and the plant) and timing."""
+    idx = JOINTS[name]
+    model, resolution = models.get("hand-arm"), plant.hand_arm_params().resolution
+    decel = params.arm_decel_rad_s2 if name == "puma" else params.hand_decel_rad_s2
+    return ControllerConfig(name=name, qlim=model.qlim[:, idx],
+                            qdot_max=model.qdot_max[idx], resolution=resolution[idx],
+                            decel_limit=np.full(len(idx), decel), tick_s=params.tick_s,
+                            setpoint_period_s=params.setpoint_period_s,
+                            watchdog_s=params.watchdog_s, max_age_s=params.setpoint_max_age_s)
 
 
 @dataclass
@@ -93,7 +63,7 @@ class Hardware:
         self.plant_params = plant.hand_arm_params()
         q0 = np.asarray(params.start, dtype=float) if params.start else self.model.q0
         self.state = plant.make_state(self.plant_params, q0)
-        self.controllers = {name: Controller(params.controller_config(name)) for name in JOINTS}
+        self.controllers = {name: Controller(controller_config(params, name)) for name in JOINTS}
         self.world = World(self.model, plane if params.plane_contact else None,
                            params.object if params.held_object else None)
         self.sensors = ForceSensors(params.sensors, params.tick_s)

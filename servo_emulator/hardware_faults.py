@@ -40,7 +40,8 @@ import numpy as np
 
 from handarm.protocol.fault_spec import FaultSpec, FaultSpecError
 
-from .sensors import Reading, SensorParams
+from .emulator_params import SensorParams
+from .sensors import Reading
 
 SENSOR_INDEX = {"tip1": (0,), "tip2": (1,), "tip3": (2,), "palm": (3,), "all": (0, 1, 2, 3)}
 SENSOR_NAMES = ("tip1", "tip2", "tip3", "palm")

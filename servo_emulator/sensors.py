@@ -8,7 +8,7 @@ Each reading is  clip(R^T F + bias + noise, -saturation, +saturation), with Gaus
 which sensor saturated). Sensors sample at `rate_hz` (a whole number of servo ticks); between
 samples there is no new reading. Injected faults (hardware_faults.py) act on a reading when
 `read` is given them: spike, bias drift and noise before the saturation, frozen, nan and
-saturation after it.
+saturation after it. Their parameters: `SensorParams` (emulator_params.py).
 """
 
 from __future__ import annotations
@@ -19,26 +19,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numba import njit
 
+from .emulator_params import SensorParams
+
 if TYPE_CHECKING:
     from .hardware_faults import SensorFaults
-
-
-@dataclass(frozen=True)
-class SensorParams:
-    rate_hz: float = 1000.0
-    noise_N: float = 0.02  # standard deviation per axis
-    bias_N: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    saturation_N: float = 20.0
-    palm_saturation_N: float = 50.0
-    seed: int = 0
-
-    def __post_init__(self) -> None:
-        if not self.rate_hz > 0:
-            raise ValueError(f"sensor rate_hz must be > 0, got {self.rate_hz}")
-        if not self.noise_N >= 0:
-            raise ValueError(f"sensor noise_N must be >= 0, got {self.noise_N}")
-        if not (self.saturation_N > 0 and self.palm_saturation_N > 0):
-            raise ValueError("sensor saturation must be > 0")
 
 
 @dataclass

@@ -28,21 +28,7 @@ from handarm.kinematics.models import Model
 from handarm.kinematics.models.salisbury import PALM_OFFSET
 
 from . import plant
-
-
-@dataclass(frozen=True)
-class HeldObject:
-    stiffness: float = 2000.0  # N/m
-    thickness: float | None = None  # m; None: from the start posture and grip_N
-    grip_N: float = 2.0  # squeeze per finger at the start posture
-
-    def __post_init__(self) -> None:
-        if not self.stiffness > 0:
-            raise ValueError(f"object stiffness must be > 0, got {self.stiffness}")
-        if self.thickness is not None and not self.thickness > 0:
-            raise ValueError(f"object thickness must be > 0, got {self.thickness}")
-        if not self.grip_N >= 0:
-            raise ValueError(f"object grip_N must be >= 0, got {self.grip_N}")
+from .emulator_params import HeldObject
 
 
 @dataclass

@@ -14,7 +14,8 @@ import numpy as np
 from handarm.kinematics import solver
 from handarm.kinematics.contact import Plane
 from handarm.kinematics.models import Model
-from handarm.kinematics.solver import Reference, SolverParams
+from handarm.kinematics.solver import Reference
+from handarm.kinematics.solver_params import SolverParams
 
 ReferenceLaw = Callable[[float], Reference]
 Progress = Callable[[float], None]

@@ -46,7 +46,8 @@ import zenoh
 from handarm.config import Config
 from handarm.kinematics import gains, models, solver
 from handarm.kinematics.models import Model, TaskKind
-from handarm.kinematics.solver import Diagnostics, Reference, SolverParams
+from handarm.kinematics.solver import Diagnostics, Reference
+from handarm.kinematics.solver_params import SolverParams
 from handarm.protocol import keys, session
 from handarm.protocol import messages as msg
 from handarm.protocol.codec import DecodeStats, Encoder
@@ -54,7 +55,8 @@ from handarm.runtime.signals import StopFlag
 
 from . import board
 from .rate import RateGate, decimation
-from .task import MODEL_JOINTS, Task, TaskError, TaskLaw, parse
+from .task import MODEL_JOINTS, Task, TaskError, parse
+from .task_law import TaskLaw
 
 ROLE = "kinematics"
 

@@ -22,7 +22,8 @@ import numpy as np
 from handarm.console import ProgressLine, table
 from handarm.kinematics import gains, models, solver
 from handarm.kinematics.models import Model
-from handarm.kinematics.solver import Reference, SolverParams
+from handarm.kinematics.solver import Reference
+from handarm.kinematics.solver_params import SolverParams
 
 from . import pinocchio_peer
 

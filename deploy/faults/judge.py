@@ -29,6 +29,7 @@ from handarm.console import table
 from handarm.deploy.record import reader
 from handarm.kinematics import models
 from handarm.protocol import messages as msg
+from handarm.servo_emulator.hardware import controller_config
 
 from . import stalls
 
@@ -265,7 +266,7 @@ def _hold_checks(w: Window, hold: dict[str, Any], cfg: config.Config) -> list[st
         dv = np.abs(v[1:end]) - np.abs(v[:end - 1])
         # a command that reaches its joint limit stops there: the limit comes first (a long
         # watchdog's extrapolation can leave too little room to brake within the limit)
-        qlim = p.controller_config(c).qlim
+        qlim = controller_config(p, c).qlim
         at_limit = (qc[2:end + 1] <= qlim[0]) | (qc[2:end + 1] >= qlim[1])
         decel = (-np.where(at_limit, 0.0, dv) / span[1:end])[same]
         if decel.size and np.max(decel) > limit * 1.01 + 1e-9 / tick_s:

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from handarm import config
-from handarm.kinematics.solver import SolverParams
+from handarm.kinematics.solver_params import SolverParams
 
 
 def test_defaults_are_the_dataclass_defaults() -> None:

@@ -14,7 +14,8 @@ import pytest
 
 from handarm.kinematics.contact import Plane
 from handarm.protocol.fault_spec import FaultSpec, FaultSpecError
-from handarm.servo_emulator.hardware import JOINTS, EmulatorParams, Hardware
+from handarm.servo_emulator.emulator_params import EmulatorParams
+from handarm.servo_emulator.hardware import JOINTS, Hardware
 from handarm.servo_emulator.sensors import Reading
 
 SETTLE = 5  # ticks before a fault
@@ -165,7 +166,7 @@ def test_noise_times_1_5_is_the_total_std_not_the_extra() -> None:
 
 
 def test_noise_on_a_noiseless_sensor_uses_0_02_N() -> None:
-    from handarm.servo_emulator.sensors import SensorParams
+    from handarm.servo_emulator.emulator_params import SensorParams
 
     hw = make(sensors=SensorParams(noise_N=0.0))
     hw.inject(sensor(action="noise", sensor="palm", magnitude=5.0))

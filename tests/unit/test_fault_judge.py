@@ -9,11 +9,12 @@ import pytest
 
 from handarm import config
 from handarm.deploy.faults.judge import Window, _hold_checks, _longest_gap
+from handarm.servo_emulator.hardware import controller_config
 
 CFG = config.load()
 TICK_S = CFG.emulator.tick_s
 DECEL = CFG.emulator.hand_decel_rad_s2  # rad/s^2
-QLIM = CFG.emulator.controller_config("hand_a").qlim
+QLIM = controller_config(CFG.emulator, "hand_a").qlim
 
 
 def _window(q_cmd: list[np.ndarray], every: int = 1) -> Window:

@@ -19,7 +19,8 @@ import pytest
 from handarm.deploy.bench import pinocchio_peer
 from handarm.kinematics import gains, models, solver
 from handarm.kinematics.models import Model, TaskKind
-from handarm.kinematics.solver import Reference, SolverParams
+from handarm.kinematics.solver import Reference
+from handarm.kinematics.solver_params import SolverParams
 
 ALL = models.names()
 SERIAL = ("planar4", "puma560", "salisbury-finger", "puma-finger")

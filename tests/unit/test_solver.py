@@ -11,7 +11,8 @@ import pytest
 from handarm.kinematics import gains, models, solver
 from handarm.kinematics.models.base import Model, TaskKind, TaskLayout
 from handarm.kinematics.models.builder import JointTable, TreeBuilder
-from handarm.kinematics.solver import Reference, SolverParams
+from handarm.kinematics.solver import Reference
+from handarm.kinematics.solver_params import SolverParams
 
 FREE = SolverParams(velocity_limits=False)
 

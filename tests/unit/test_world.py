@@ -9,8 +9,9 @@ import numpy as np
 from handarm.kinematics import models
 from handarm.kinematics.contact import Plane
 from handarm.servo_emulator import plant
-from handarm.servo_emulator.sensors import NOISE_BLOCK, ForceSensors, SensorParams
-from handarm.servo_emulator.world import HeldObject, World
+from handarm.servo_emulator.emulator_params import HeldObject, SensorParams
+from handarm.servo_emulator.sensors import NOISE_BLOCK, ForceSensors
+from handarm.servo_emulator.world import World
 
 
 def touching_world() -> World:
