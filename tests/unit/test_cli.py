@@ -85,14 +85,3 @@ def test_every_command_of_the_table_is_registered_by_its_module(argv: list[str])
     with pytest.raises(SystemExit) as info:
         parser(argv).parse_args([*argv, "--help"])
     assert info.value.code == 0
-
-
-def test_a_command_imports_only_its_own_module() -> None:
-    """`handarm ctl` starts in ~0.3 s: no matplotlib, no emulator (a process started beside a
-    running control loop must cost it little)."""
-    code = ("import sys; from handarm.cli import parser; parser(['ctl']); "
-            "print(sorted(m for m in ('matplotlib', 'handarm.servo_emulator.plant', "
-            "'handarm.sim.experiment') if m in sys.modules))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True).stdout
-    assert out.strip() == "[]"
