@@ -25,13 +25,11 @@ Apply = Callable[[FaultSpec], str]
 
 
 class FaultPort:
-    def __init__(self, zs: zenoh.Session, deployment: str, role: str, enabled: bool,
-                 apply: Apply, log: logging.Logger) -> None:
+    def __init__(self, bus: session.Bus, role: str, enabled: bool, apply: Apply,
+                 log: logging.Logger) -> None:
         self.enabled, self.apply, self.log = enabled, apply, log
-        command, reply = keys.stream("fault/{role}"), keys.stream("fault/reply/{role}")
-        self._sub = session.declare_subscriber(zs, command, keys.key(deployment, command,
-                                                                     role=role))
-        self._pub = session.declare_publisher(zs, reply, keys.key(deployment, reply, role=role))
+        self._sub = bus.subscriber(keys.FAULT, role=role)
+        self._pub = bus.publisher(keys.FAULT_REPLY, role=role)
         self._enc = Encoder(msg.FAULT_REPLY, role)
         self.stats = DecodeStats()
 

@@ -8,8 +8,6 @@ shared/reference/safety-anchors.md). `beat(now_s)` is called often; it publishes
 
 from __future__ import annotations
 
-import zenoh
-
 from . import keys, session
 from . import messages as msg
 from .codec import Encoder
@@ -18,9 +16,8 @@ TIMEOUT_PERIODS = 3.5  # a consumer's timeout, in the producer's periods
 
 
 class Heartbeat:
-    def __init__(self, zs: zenoh.Session, deployment: str, role: str, hz: float) -> None:
-        s = keys.stream("proc/{role}/heartbeat")
-        self._pub = session.declare_publisher(zs, s, keys.key(deployment, s, role=role))
+    def __init__(self, bus: session.Bus, role: str, hz: float) -> None:
+        self._pub = bus.publisher(keys.PROC_HEARTBEAT, role=role)
         self._enc = Encoder(msg.HEARTBEAT, role)
         self.period_s = 1.0 / hz
         self._next_s = 0.0

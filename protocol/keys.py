@@ -146,6 +146,38 @@ STREAMS: tuple[Stream, ...] = (
 )
 
 
+def stream(rel_key: str) -> Stream:
+    """The table row of a key template, e.g. stream('ctrl/{controller}/state')."""
+    for s in STREAMS:
+        if s.key == rel_key:
+            return s
+    raise KeyError(f"no stream {rel_key!r} in the key table")
+
+
+# Each row by name: code names a stream by its constant, text (a fault spec, a CLI argument)
+# by its key through `stream`.
+CTRL_STATE = stream("ctrl/{controller}/state")
+CTRL_SETPOINT = stream("ctrl/{controller}/setpoint")
+CTRL_STATUS = stream("ctrl/{controller}/status")
+CTRL_COMMAND = stream("ctrl/{controller}/command")
+CTRL_ALIVE = stream("ctrl/{controller}/alive")
+SENSORS_RAW = stream("sensors/raw")
+TRUTH = stream("truth")
+CLOCK_TICK = stream("clock/tick")
+SYS_STATE = stream("sys/state")
+SYS_FORCES = stream("sys/forces")
+SYS_SETPOINT = stream("sys/setpoint")
+SYS_DIAG = stream("sys/diag")
+SYS_STATUS = stream("sys/status")
+OPS_COMMAND = stream("ops/command")
+OPS_REPLY = stream("ops/reply/{role}")
+PROC_ALIVE = stream("proc/{role}/alive")
+PROC_HEARTBEAT = stream("proc/{role}/heartbeat")
+SYS_FAULT = stream("sys/fault/{role}")
+FAULT = stream("fault/{role}")
+FAULT_REPLY = stream("fault/reply/{role}")
+
+
 def prefix(deployment: str) -> str:
     if not DEPLOYMENT.match(deployment):
         raise ValueError(f"deployment name {deployment!r}: use 1-32 of a-z 0-9 _ -, "
@@ -166,14 +198,6 @@ def key(deployment: str, stream: Stream, controller: str | None = None,
             raise ValueError(f"{stream.key}: role must be one of {stream.roles}")
         rel = rel.replace("{role}", role)
     return f"{prefix(deployment)}/{rel}"
-
-
-def stream(rel_key: str) -> Stream:
-    """The table row of a key template, e.g. stream('ctrl/{controller}/state')."""
-    for s in STREAMS:
-        if s.key == rel_key:
-            return s
-    raise KeyError(f"no stream {rel_key!r} in the key table")
 
 
 def wildcard(deployment: str, s: Stream) -> str:

@@ -12,13 +12,31 @@ from typing import Any
 
 from .schema import Field, Schema
 
-CONTROLLERS = ("puma", "hand_a", "hand_b")
-# hand_a drives fingers 1 and 2 (6 joint processors, like a Unimation controller), hand_b the
-# opposed finger 3 (thumb).
-CONTROLLER_JOINTS = {"puma": 6, "hand_a": 6, "hand_b": 3}
-SYSTEM_JOINTS = 15
-# Where each controller's joints sit in the system's 15-joint order.
-CONTROLLER_SLICES = {"puma": slice(0, 6), "hand_a": slice(6, 12), "hand_b": slice(12, 15)}
+# The one joint map of the system. Each controller's joints, in its order (the order of every
+# per-controller array); the system's 15-joint order is the controllers' in turn: the Puma's
+# six, then fingers 1 and 2 (hand_a: six joint processors, like a Unimation controller), then
+# the opposed finger 3 (hand_b), each finger proximal to distal.
+CONTROLLER_JOINT_NAMES: dict[str, tuple[str, ...]] = {
+    "puma": ("puma1", "puma2", "puma3", "puma4", "puma5", "puma6"),
+    "hand_a": ("f1_abd", "f1_flex1", "f1_flex2", "f2_abd", "f2_flex1", "f2_flex2"),
+    "hand_b": ("f3_abd", "f3_flex1", "f3_flex2"),
+}
+CONTROLLERS = tuple(CONTROLLER_JOINT_NAMES)
+CONTROLLER_JOINTS = {c: len(names) for c, names in CONTROLLER_JOINT_NAMES.items()}
+SYSTEM_JOINT_NAMES: tuple[str, ...] = sum(CONTROLLER_JOINT_NAMES.values(), ())
+SYSTEM_JOINTS = len(SYSTEM_JOINT_NAMES)
+
+
+def _slices() -> dict[str, slice]:
+    out, start = {}, 0
+    for c, n in CONTROLLER_JOINTS.items():
+        out[c] = slice(start, start + n)
+        start += n
+    return out
+
+
+# Where each controller's joints sit in the system's order.
+CONTROLLER_SLICES = _slices()
 MODES = ("INIT", "READY", "RUNNING", "SAFE_HOLD")
 FAULTS = ("none", "watchdog", "estop", "command")
 SENSORS = ("tip1", "tip2", "tip3", "palm")

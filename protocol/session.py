@@ -16,12 +16,13 @@ import os
 import time
 from collections.abc import Callable, Iterator, MutableMapping, Sequence
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import zenoh
 
-from . import credentials, interposer
+from . import credentials, interposer, keys
 from .keys import OBSERVER_ROLES, ROLES, QoS, Stream
 
 MODES = ("peer", "client", "router")
@@ -329,6 +330,50 @@ def wait_token(session: zenoh.Session, key_expr: str, timeout_s: float,
         if any(True for _ in session.liveliness().get(key_expr, timeout=1.0)):
             return True
     return False
+
+
+@dataclass(frozen=True)
+class Bus:
+    """A session on one deployment: every declaration by its row of the key table.
+
+        bus = Bus(zs, "default")
+        pub = bus.publisher(keys.CTRL_SETPOINT, controller="puma")
+        sub = bus.subscriber(keys.CTRL_STATE)           # every controller's (a wildcard)
+        token = bus.token(keys.PROC_ALIVE, role="kinematics")
+
+    A key's placeholder left open ({controller}, {role}) subscribes to all of its keys; a
+    publisher or a token needs a concrete key (keys.key says what is missing).
+    """
+
+    session: zenoh.Session
+    deployment: str
+
+    def key(self, stream: Stream, controller: str | None = None, role: str | None = None
+            ) -> str:
+        return keys.key(self.deployment, stream, controller, role)
+
+    def subscription(self, stream: Stream, controller: str | None = None,
+                     role: str | None = None) -> str:
+        """The key of `stream`, or its wildcard where a placeholder is left open."""
+        if (stream.per_controller and controller is None) or \
+                ("{role}" in stream.key and role is None):
+            return keys.wildcard(self.deployment, stream)
+        return self.key(stream, controller, role)
+
+    def publisher(self, stream: Stream, controller: str | None = None,
+                  role: str | None = None) -> zenoh.Publisher | interposer.InterposedPublisher:
+        return declare_publisher(self.session, stream, self.key(stream, controller, role))
+
+    def subscriber(self, stream: Stream, controller: str | None = None,
+                   role: str | None = None) -> zenoh.Subscriber[Any]:
+        return declare_subscriber(self.session, stream,
+                                  self.subscription(stream, controller, role))
+
+    def token(self, stream: Stream, controller: str | None = None, role: str | None = None
+              ) -> zenoh.LivelinessToken:
+        if stream.schema is not None:
+            raise ValueError(f"{stream.key} is not a liveliness token")
+        return declare_token(self.session, self.key(stream, controller, role))
 
 
 # --------------------------------------------------------------------------------------------

@@ -16,14 +16,6 @@ from . import keys
 from . import messages as msg
 from .schema import HEADER, Field, Schema
 
-# Joint order of each controller (the order of every per-controller array).
-JOINT_NAMES: dict[str, tuple[str, ...]] = {
-    "puma": ("puma1", "puma2", "puma3", "puma4", "puma5", "puma6"),
-    "hand_a": ("f1_abd", "f1_flex1", "f1_flex2", "f2_abd", "f2_flex1", "f2_flex2"),
-    "hand_b": ("f3_abd", "f3_flex1", "f3_flex2"),
-}
-SYSTEM_JOINT_NAMES: tuple[str, ...] = sum((JOINT_NAMES[c] for c in msg.CONTROLLERS), ())
-
 TITLE = """\
 # handarm wire protocol
 
@@ -486,9 +478,9 @@ def _controllers() -> list[str]:
     out = [CONTROLLERS, "| controller | joints | order |", "|---|---|---|"]
     for c in msg.CONTROLLERS:
         out.append(f"| `{c}` | {msg.CONTROLLER_JOINTS[c]} | "
-                   + ", ".join(JOINT_NAMES[c]) + " |")
+                   + ", ".join(msg.CONTROLLER_JOINT_NAMES[c]) + " |")
     out += ["", CONTROLLERS_AFTER, "| index | joint |", "|---|---|"]
-    out += [f"| {i} | {n} |" for i, n in enumerate(SYSTEM_JOINT_NAMES)]
+    out += [f"| {i} | {n} |" for i, n in enumerate(msg.SYSTEM_JOINT_NAMES)]
     out += [""]
     out += _limits()
     return out
@@ -504,7 +496,8 @@ def _limits() -> list[str]:
            "(`handarm.kinematics.models`), the emulator's defaults; a deployment may configure "
            "narrower ones (a set-point outside them counts in `rejected_limits`).", "",
            "| joint | min | max | velocity limit |", "|---|---|---|---|"]
-    rows = list(zip(JOINT_NAMES["puma"], PUMA560.qlim, PUMA560.qdot_max, strict=True))
+    rows = list(zip(msg.CONTROLLER_JOINT_NAMES["puma"], PUMA560.qlim, PUMA560.qdot_max,
+                    strict=True))
     for finger in (1, 2, 3):
         names = [f"f{finger}_{n}" for n in FINGER.names]
         rows += list(zip(names, FINGER.qlim, FINGER.qdot_max, strict=True))

@@ -24,6 +24,7 @@ import numpy as np
 
 from handarm.kinematics import models
 from handarm.kinematics.contact import Plane
+from handarm.protocol import messages as msg
 from handarm.protocol.fault_spec import FaultSpec, FaultSpecError
 
 from . import plant
@@ -33,7 +34,8 @@ from .hardware_faults import Faults
 from .sensors import ForceSensors, Reading
 from .world import World
 
-JOINTS = {"puma": np.arange(0, 6), "hand_a": np.arange(6, 12), "hand_b": np.arange(12, 15)}
+# Each controller's joints as indices into the 15-joint arrays (protocol/messages.py's map).
+JOINTS = {c: np.arange(s.start, s.stop) for c, s in msg.CONTROLLER_SLICES.items()}
 
 
 def controller_config(params: EmulatorParams, name: str) -> ControllerConfig:

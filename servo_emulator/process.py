@@ -58,7 +58,7 @@ FAULT_POLL_TICKS = 10
 
 
 @dataclass
-class _Bus:
+class _Ports:
     """The emulator's publishers, subscribers and encoders."""
 
     state: dict[str, zenoh.Publisher] = field(default_factory=dict)
@@ -144,11 +144,11 @@ class Emulator:
         self.state_every = {c: ctrl.config.period_ticks for c, ctrl in self.hw.controllers.items()}
         self.sent_mode = dict.fromkeys(JOINTS, "")
         self.truth = TruthBlock(min(min(self.state_every.values()), msg.TRUTH_BLOCK_MAX))
-        self.bus = self._declare()
-        d = cfg.bus.deployment
-        self.heartbeat = Heartbeat(zsession, d, ROLE, cfg.bus.heartbeat_hz)
+        self.bus = session.Bus(zsession, cfg.bus.deployment)
+        self.ports = self._declare()
+        self.heartbeat = Heartbeat(self.bus, ROLE, cfg.bus.heartbeat_hz)
         self.interposer = interposer.installed()
-        self.faults = FaultPort(zsession, d, ROLE, self.interposer is not None,
+        self.faults = FaultPort(self.bus, ROLE, self.interposer is not None,
                                 self._apply_fault, log)
 
     def _apply_fault(self, spec: FaultSpec) -> str:
@@ -162,43 +162,31 @@ class Emulator:
             return spec.describe()
         return self.hw.inject(spec)
 
-    def _publisher(self, stream: keys.Stream, key_expr: str) -> zenoh.Publisher:
+    def _publisher(self, stream: keys.Stream, controller: str | None = None) -> zenoh.Publisher:
         """A publisher with the stream's QoS; in lockstep nothing may be dropped (BLOCK)."""
         if self.lockstep:
             stream = dataclasses.replace(stream, qos=dataclasses.replace(stream.qos,
                                                                          congestion="BLOCK"))
-        return session.declare_publisher(self.session, stream, key_expr)
+        return self.bus.publisher(stream, controller)
 
-    def _declare(self) -> _Bus:
-        d, s, b = self.cfg.bus.deployment, self.session, _Bus()
-        st = {name: keys.stream(name) for name in (
-            "ctrl/{controller}/state", "ctrl/{controller}/status", "ctrl/{controller}/setpoint",
-            "ctrl/{controller}/command", "ctrl/{controller}/alive")}
+    def _declare(self) -> _Ports:
+        bus, b = self.bus, _Ports()
         for c in msg.CONTROLLERS:
             n = msg.CONTROLLER_JOINTS[c]
-            b.state[c] = self._publisher(st["ctrl/{controller}/state"],
-                                         keys.key(d, st["ctrl/{controller}/state"], c))
-            b.status[c] = self._publisher(st["ctrl/{controller}/status"],
-                                          keys.key(d, st["ctrl/{controller}/status"], c))
-            b.command[c] = session.declare_subscriber(
-                s, st["ctrl/{controller}/command"],
-                keys.key(d, st["ctrl/{controller}/command"], c))
+            b.state[c] = self._publisher(keys.CTRL_STATE, c)
+            b.status[c] = self._publisher(keys.CTRL_STATUS, c)
+            b.command[c] = bus.subscriber(keys.CTRL_COMMAND, c)
             b.enc_state[c] = Encoder(msg.CONTROLLER_STATE, f"{SENDER}/{c}", joints=n)
             b.enc_status[c] = Encoder(msg.CONTROLLER_STATUS, f"{SENDER}/{c}", joints=n)
-            b.tokens.append(session.declare_token(
-                s, keys.key(d, st["ctrl/{controller}/alive"], c)))
-        b.setpoint = session.declare_subscriber(s, st["ctrl/{controller}/setpoint"],
-                                                keys.wildcard(d, st["ctrl/{controller}/setpoint"]))
-        sensors, truth = keys.stream("sensors/raw"), keys.stream("truth")
-        b.sensors = self._publisher(sensors, keys.key(d, sensors))
-        b.truth = self._publisher(truth, keys.key(d, truth))
+            b.tokens.append(bus.token(keys.CTRL_ALIVE, c))
+        b.setpoint = bus.subscriber(keys.CTRL_SETPOINT)
+        b.sensors = self._publisher(keys.SENSORS_RAW)
+        b.truth = self._publisher(keys.TRUTH)
         b.enc_sensors = Encoder(msg.SENSOR_SAMPLE, SENDER)
         b.enc_truth = Encoder(msg.TRUTH, SENDER)
         if self.lockstep:
-            tick = keys.stream("clock/tick")
-            b.tick = session.declare_subscriber(s, tick, keys.key(d, tick))
-        alive = keys.stream("proc/{role}/alive")
-        b.tokens.append(session.declare_token(s, keys.key(d, alive, role=ROLE)))
+            b.tick = bus.subscriber(keys.CLOCK_TICK)
+        b.tokens.append(bus.token(keys.PROC_ALIVE, role=ROLE))
         return b
 
     # ---------------------------------------------------------------- read
@@ -208,7 +196,7 @@ class Emulator:
             self.faults.poll()
         for c in msg.CONTROLLERS:
             stats = self.stats[c]
-            while (sample := self.bus.command[c].try_recv()) is not None:
+            while (sample := self.ports.command[c].try_recv()) is not None:
                 m = stats.decode(msg.CONTROLLER_COMMAND, sample.payload.to_bytes())
                 if m is None or m["controller"] != c:
                     continue  # refused (counted in stats)
@@ -216,7 +204,7 @@ class Emulator:
                 self.log.info("%s: command %s (%s) %s", c, m["command"], m["reason"],
                               "accepted" if accepted else "refused")
         if self.lockstep:  # in the order they came, before the tick that followed them
-            while (sample := self.bus.setpoint.try_recv()) is not None:
+            while (sample := self.ports.setpoint.try_recv()) is not None:
                 self._take_setpoint(sample)
         inbox = self.inbox
         while inbox:
@@ -245,7 +233,7 @@ class Emulator:
         not at the next tick (closing the session wakes it)."""
         try:
             while not stop.is_set():
-                self._take_setpoint(self.bus.setpoint.recv())
+                self._take_setpoint(self.ports.setpoint.recv())
         except zenoh.ZError:
             if not stop.is_set():
                 raise
@@ -253,7 +241,7 @@ class Emulator:
     # ---------------------------------------------------------------- write
 
     def _write(self, r: TickResult, report: bool) -> None:
-        hw, b = self.hw, self.bus
+        hw, b = self.hw, self.ports
         now = time.monotonic_ns()
         self.heartbeat.beat(now * 1e-9)
         for c, ctrl in hw.controllers.items():
@@ -282,13 +270,13 @@ class Emulator:
     def send_truth(self, origin_ns: int | None = None) -> None:
         """The truth rows held, if any (origin_ns: the last row's time)."""
         if self.truth.rows:
-            self.bus.truth.put(self.bus.enc_truth.encode(self.truth.take(),
+            self.ports.truth.put(self.ports.enc_truth.encode(self.truth.take(),
                                                          origin_ns=origin_ns))
 
     def _status(self, c: str) -> None:
         ctrl, cfg = self.hw.controllers[c], self.cfg.emulator
         k = ctrl.counters
-        self.bus.status[c].put(self.bus.enc_status[c].encode({
+        self.ports.status[c].put(self.ports.enc_status[c].encode({
             "controller": c, "mode": ctrl.mode, "fault": ctrl.fault,
             "standstill": ctrl.standstill, "hold_q": ctrl.hold_q, "tick": self.hw.tick_count,
             "watchdog_ms": cfg.watchdog_s * 1e3, "setpoint_period_ms": cfg.setpoint_period_s
@@ -329,7 +317,7 @@ class Emulator:
             # an undrained channel stalls close(); one still borrowed by the receiver blocked
             # in recv() is empty, and closing the session wakes it (RuntimeError: borrowed)
             with contextlib.suppress(zenoh.ZError, RuntimeError):
-                self.bus.setpoint.undeclare()
+                self.ports.setpoint.undeclare()
             receiver.join(1.0)
 
     def _run_lockstep(self, stop: StopFlag) -> None:
@@ -350,7 +338,7 @@ class Emulator:
         recv would not return to the interpreter for SIGINT/SIGTERM; lockstep has no timing
         to keep)."""
         while not stop.is_set():
-            sample = self.bus.tick.try_recv()
+            sample = self.ports.tick.try_recv()
             if sample is not None:
                 return sample
             self.faults.poll()  # between ticks too: a lockstep client may not be ticking

@@ -57,10 +57,9 @@ class Inputs:
         self._subs.append(sub)
         return sub
 
-    def subscribe(self, zs: zenoh.Session, deployment: str, rel: str) -> zenoh.Subscriber[Any]:
-        """A subscriber to every key of the table's stream `rel`, with its QoS channel."""
-        s = keys.stream(rel)
-        return self.add(session.declare_subscriber(zs, s, keys.wildcard(deployment, s)))
+    def subscribe(self, bus: session.Bus, stream: keys.Stream) -> zenoh.Subscriber[Any]:
+        """A subscriber to every key of `stream`, with its QoS channel."""
+        return self.add(bus.subscriber(stream))
 
     def close(self) -> None:
         for sub in self._subs:
@@ -72,9 +71,8 @@ class Replies:
     """A board's answers to the operator commands it handles (ops/reply/<role>): `handarm ctl`
     waits for the answer to its command (matched by the command's sender and seq)."""
 
-    def __init__(self, zs: zenoh.Session, deployment: str, role: str) -> None:
-        s = keys.stream("ops/reply/{role}")
-        self._pub = session.declare_publisher(zs, s, keys.key(deployment, s, role=role))
+    def __init__(self, bus: session.Bus, role: str) -> None:
+        self._pub = bus.publisher(keys.OPS_REPLY, role=role)
         self._enc = Encoder(msg.OPERATOR_REPLY, role)
 
     def send(self, command: dict[str, Any], accepted: bool, detail: str) -> None:
@@ -113,7 +111,7 @@ def _loop(name: str, cycle: Cycle, stop: StopFlag, failures: list[str],
         stop.set()
 
 
-def serve(role: str, zconfig: zenoh.Config, build: Callable[[zenoh.Session], Board],
+def serve(role: str, zconfig: zenoh.Config, build: Callable[[session.Bus], Board],
           cfg: Config, stop: StopFlag, log: logging.Logger) -> int:
     """Run a board until a signal or a failure; 0 on a clean stop, 1 if a loop failed.
 
@@ -128,22 +126,21 @@ def serve(role: str, zconfig: zenoh.Config, build: Callable[[zenoh.Session], Boa
             interposer.uninstall()
 
 
-def _serve(role: str, zconfig: zenoh.Config, build: Callable[[zenoh.Session], Board],
+def _serve(role: str, zconfig: zenoh.Config, build: Callable[[session.Bus], Board],
            cfg: Config, faulty: interposer.Interposer | None, stop: StopFlag,
            log: logging.Logger, failures: list[str]) -> int:
-    deployment = cfg.bus.deployment
     with session.open_session(zconfig) as zs:
-        board = build(zs)
-        heartbeat = Heartbeat(zs, deployment, role, cfg.bus.heartbeat_hz)
-        port = FaultPort(zs, deployment, role, faulty is not None,
+        bus = session.Bus(zs, cfg.bus.deployment)
+        board = build(bus)
+        heartbeat = Heartbeat(bus, role, cfg.bus.heartbeat_hz)
+        port = FaultPort(bus, role, faulty is not None,
                          faulty.apply if faulty is not None else _never, log)
         # start-up objects (modules, numba's dispatchers, the warm-up's garbage) never again
         # scanned by the collector: a full collection of them stalled a loop ~100 ms
         gc.collect()
         gc.freeze()
         realtime.promote(cfg.realtime.priority, log, cfg.realtime.required)  # warm-up done
-        token = session.declare_token(zs, keys.key(deployment, keys.stream("proc/{role}/alive"),
-                                                   role=role))
+        token = bus.token(keys.PROC_ALIVE, role=role)
         threads = [threading.Thread(target=_loop, args=(f"{role}.{i}", c, stop, failures, log),
                                     name=f"{role}-loop{i}", daemon=True)
                    for i, c in enumerate(board.cycles())]

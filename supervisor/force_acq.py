@@ -173,9 +173,9 @@ def warm_up() -> None:
 class ForceAcqBoard:
     role = ROLE
 
-    def __init__(self, cfg: Config, zs: zenoh.Session, log: logging.Logger) -> None:
+    def __init__(self, cfg: Config, bus: session.Bus, log: logging.Logger) -> None:
         self.inputs = board.Inputs()
-        d, self.log = cfg.bus.deployment, log
+        self.log = log
         sample_s = 1.0 / cfg.emulator.sensors.rate_hz
         self.filter = ForceFilter(cfg.supervisor.force_acq, sample_s)
         self.model = models.get("hand-arm")
@@ -184,17 +184,15 @@ class ForceAcqBoard:
         warm_up()
         self.raw = np.zeros((4, 3))
         self.stats = {name: DecodeStats() for name in ("sensors", "state", "ops")}
-        forces = keys.stream("sys/forces")
-        self.sub_raw = self.inputs.subscribe(zs, d, "sensors/raw")
-        self.sub_state = self.inputs.subscribe(zs, d, "sys/state")
-        self.sub_ops = self.inputs.subscribe(zs, d, "ops/command")
-        self.pub = session.declare_publisher(zs, forces, keys.key(d, forces))
-        report = keys.stream("sys/fault/{role}")
-        self.pub_fault = session.declare_publisher(zs, report, keys.key(d, report, role=ROLE))
+        self.sub_raw = self.inputs.subscribe(bus, keys.SENSORS_RAW)
+        self.sub_state = self.inputs.subscribe(bus, keys.SYS_STATE)
+        self.sub_ops = self.inputs.subscribe(bus, keys.OPS_COMMAND)
+        self.pub = bus.publisher(keys.SYS_FORCES)
+        self.pub_fault = bus.publisher(keys.SYS_FAULT, role=ROLE)
         self.enc_fault = Encoder(msg.FAULT_REPORT, ROLE)
         self.alarmed = False  # an episode reported; reset by a clean sample
         self.enc = Encoder(msg.FILTERED_FORCES, ROLE)
-        self.replies = board.Replies(zs, d, ROLE)
+        self.replies = board.Replies(bus, ROLE)
         self.last_tick = 0
         # due a tick before each kinematics cycle's: there when the cycle's state comes
         every = decimation(cfg.supervisor.kinematics.rate_hz, cfg.emulator.tick_s)
@@ -287,5 +285,5 @@ class ForceAcqBoard:
 
 
 def run(cfg: Config, zconfig: zenoh.Config, stop: StopFlag, log: logging.Logger) -> int:
-    return board.serve(ROLE, zconfig, lambda zs: ForceAcqBoard(cfg, zs, log),
+    return board.serve(ROLE, zconfig, lambda bus: ForceAcqBoard(cfg, bus, log),
                        cfg, stop, log)

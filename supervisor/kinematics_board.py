@@ -202,9 +202,9 @@ def warm_up(params: SolverParams) -> int:
 class KinematicsBoard:
     role = ROLE
 
-    def __init__(self, cfg: Config, zs: zenoh.Session, log: logging.Logger) -> None:
+    def __init__(self, cfg: Config, bus: session.Bus, log: logging.Logger) -> None:
         self.inputs = board.Inputs()
-        d, self.log = cfg.bus.deployment, log
+        self.log = log
         rate = cfg.supervisor.kinematics.rate_hz
         self.every = decimation(rate, cfg.emulator.tick_s)
         self.period_ns = round(1e9 / rate)
@@ -224,19 +224,17 @@ class KinematicsBoard:
         self.last_state_tick = 0
         self.late = self.n_cycles = 0
         self.mode = "STARTING"
-        setpoint, diag = keys.stream("sys/setpoint"), keys.stream("sys/diag")
-        self.sub_state = self.inputs.subscribe(zs, d, "sys/state")
-        self.sub_forces = self.inputs.subscribe(zs, d, "sys/forces")
-        self.sub_ops = self.inputs.subscribe(zs, d, "ops/command")
-        self.pub_setpoint = session.declare_publisher(zs, setpoint, keys.key(d, setpoint))
-        self.pub_diag = session.declare_publisher(zs, diag, keys.key(d, diag))
-        report = keys.stream("sys/fault/{role}")
-        self.pub_fault = session.declare_publisher(zs, report, keys.key(d, report, role=ROLE))
+        self.sub_state = self.inputs.subscribe(bus, keys.SYS_STATE)
+        self.sub_forces = self.inputs.subscribe(bus, keys.SYS_FORCES)
+        self.sub_ops = self.inputs.subscribe(bus, keys.OPS_COMMAND)
+        self.pub_setpoint = bus.publisher(keys.SYS_SETPOINT)
+        self.pub_diag = bus.publisher(keys.SYS_DIAG)
+        self.pub_fault = bus.publisher(keys.SYS_FAULT, role=ROLE)
         self.enc_fault = Encoder(msg.FAULT_REPORT, ROLE)
         self.enc_setpoint = Encoder(msg.JOINT_SETPOINT, ROLE)
         self.enc_diag = Encoder(msg.SOLVER_DIAGNOSTICS, ROLE)
         self._zero = np.zeros(msg.SYSTEM_JOINTS)
-        self.replies = board.Replies(zs, d, ROLE)
+        self.replies = board.Replies(bus, ROLE)
 
     def cycles(self) -> list[board.Cycle]:
         return [self.cycle]
@@ -362,5 +360,5 @@ class KinematicsBoard:
 
 
 def run(cfg: Config, zconfig: zenoh.Config, stop: StopFlag, log: logging.Logger) -> int:
-    return board.serve(ROLE, zconfig, lambda zs: KinematicsBoard(cfg, zs, log),
+    return board.serve(ROLE, zconfig, lambda bus: KinematicsBoard(cfg, bus, log),
                        cfg, stop, log)

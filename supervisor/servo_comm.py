@@ -270,9 +270,9 @@ class Supervisor:
 class ServoComm:
     role = ROLE
 
-    def __init__(self, cfg: Config, zs: zenoh.Session, log: logging.Logger) -> None:
+    def __init__(self, cfg: Config, bus: session.Bus, log: logging.Logger) -> None:
         self.inputs = board.Inputs()
-        d, self.log, self.params = cfg.bus.deployment, log, cfg.supervisor.servo_comm
+        self.log, self.params = log, cfg.supervisor.servo_comm
         model = models.get("hand-arm")
         self.guard = SetpointGuard(model.qlim, model.qdot_max, cfg.emulator.tick_s,
                                    self.params.jump_margin)
@@ -293,32 +293,27 @@ class ServoComm:
         self.forwarded = self.rejected = 0
         self._status_changed = True
         # inputs
-        self.sub_state = self.inputs.subscribe(zs, d, "ctrl/{controller}/state")
-        self.sub_status = self.inputs.subscribe(zs, d, "ctrl/{controller}/status")
-        self.sub_setpoint = self.inputs.subscribe(zs, d, "sys/setpoint")
-        self.sub_ops = self.inputs.subscribe(zs, d, "ops/command")
-        self.sub_heartbeat = self.inputs.subscribe(zs, d, "proc/{role}/heartbeat")
-        self.sub_fault = self.inputs.subscribe(zs, d, "sys/fault/{role}")
-        liveliness = zs.liveliness()
+        self.sub_state = self.inputs.subscribe(bus, keys.CTRL_STATE)
+        self.sub_status = self.inputs.subscribe(bus, keys.CTRL_STATUS)
+        self.sub_setpoint = self.inputs.subscribe(bus, keys.SYS_SETPOINT)
+        self.sub_ops = self.inputs.subscribe(bus, keys.OPS_COMMAND)
+        self.sub_heartbeat = self.inputs.subscribe(bus, keys.PROC_HEARTBEAT)
+        self.sub_fault = self.inputs.subscribe(bus, keys.SYS_FAULT)
+        liveliness = bus.session.liveliness()
         self.sub_alive = [self.inputs.add(
-            liveliness.declare_subscriber(keys.wildcard(d, keys.stream(rel)), history=True,
+            liveliness.declare_subscriber(bus.subscription(token), history=True,
                                           handler=zenoh.handlers.FifoChannel(256)))
-            for rel in ("ctrl/{controller}/alive", "proc/{role}/alive")]
+            for token in (keys.CTRL_ALIVE, keys.PROC_ALIVE)]
         # outputs
-        st = keys.stream("sys/state")
-        self.pub_state = session.declare_publisher(zs, st, keys.key(d, st))
+        self.pub_state = bus.publisher(keys.SYS_STATE)
         self.enc_state = Encoder(msg.SYSTEM_STATE, ROLE)
-        ss = keys.stream("sys/status")
-        self.pub_status = session.declare_publisher(zs, ss, keys.key(d, ss))
+        self.pub_status = bus.publisher(keys.SYS_STATUS)
         self.enc_status = Encoder(msg.SYSTEM_STATUS, ROLE)
-        sp, cm = keys.stream("ctrl/{controller}/setpoint"), keys.stream("ctrl/{controller}/command")
-        self.pub_setpoint = {c: session.declare_publisher(zs, sp, keys.key(d, sp, c))
-                             for c in CONTROLLERS}
+        self.pub_setpoint = {c: bus.publisher(keys.CTRL_SETPOINT, c) for c in CONTROLLERS}
         self.enc_setpoint = {c: Encoder(msg.SETPOINT, ROLE) for c in CONTROLLERS}
-        self.pub_command = {c: session.declare_publisher(zs, cm, keys.key(d, cm, c))
-                            for c in CONTROLLERS}
+        self.pub_command = {c: bus.publisher(keys.CTRL_COMMAND, c) for c in CONTROLLERS}
         self.enc_command = {c: Encoder(msg.CONTROLLER_COMMAND, ROLE) for c in CONTROLLERS}
-        self.replies = board.Replies(zs, d, ROLE)
+        self.replies = board.Replies(bus, ROLE)
         self._status_every = 1.0 / self.params.status_hz
         self._status_sent_s = -1.0
 
@@ -512,4 +507,4 @@ class ServoComm:
 
 
 def run(cfg: Config, zconfig: zenoh.Config, stop: StopFlag, log: logging.Logger) -> int:
-    return board.serve(ROLE, zconfig, lambda zs: ServoComm(cfg, zs, log), cfg, stop, log)
+    return board.serve(ROLE, zconfig, lambda bus: ServoComm(cfg, bus, log), cfg, stop, log)

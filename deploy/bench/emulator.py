@@ -33,19 +33,14 @@ class Driver:
     """Holds the three controllers with set-points; watches their states."""
 
     def __init__(self, zs: Any, watchdog_s: float) -> None:
-        d = DEPLOYMENT
-        sp, st = keys.stream("ctrl/{controller}/setpoint"), keys.stream("ctrl/{controller}/state")
-        cm = keys.stream("ctrl/{controller}/command")
-        self.pub = {c: session.declare_publisher(zs, sp, keys.key(d, sp, c))
-                    for c in msg.CONTROLLERS}
-        self.cmd = {c: session.declare_publisher(zs, cm, keys.key(d, cm, c))
-                    for c in msg.CONTROLLERS}
+        bus = session.Bus(zs, DEPLOYMENT)
+        self.pub = {c: bus.publisher(keys.CTRL_SETPOINT, c) for c in msg.CONTROLLERS}
+        self.cmd = {c: bus.publisher(keys.CTRL_COMMAND, c) for c in msg.CONTROLLERS}
         self.enc = {c: Encoder(msg.SETPOINT, f"bench/{c}", joints=msg.CONTROLLER_JOINTS[c])
                     for c in msg.CONTROLLERS}
         self.enc_cmd = {c: Encoder(msg.CONTROLLER_COMMAND, "bench") for c in msg.CONTROLLERS}
-        self.sub = session.declare_subscriber(zs, st, keys.wildcard(d, st))
-        status = keys.stream("ctrl/{controller}/status")
-        self.status_sub = session.declare_subscriber(zs, status, keys.wildcard(d, status))
+        self.sub = bus.subscriber(keys.CTRL_STATE)
+        self.status_sub = bus.subscriber(keys.CTRL_STATUS)
         self.overruns = 0
         self.stats = DecodeStats()
         self.latest: dict[str, dict] = {}

@@ -114,8 +114,8 @@ def measure(duration_s: float, out: Path, stop: StopFlag, *, progress: bool = Tr
 
 def _run(zp: zenoh.Session, zl: zenoh.Session, endpoint: str, out: Path, deployment: str,
          name: str, stop: bool, duration_s: float, interrupt: StopFlag) -> dict[str, Any]:
-    status_key = keys.key(deployment, keys.stream("sys/status"))
-    truth_key = keys.key(deployment, keys.stream("truth"))
+    status_key = keys.key(deployment, keys.SYS_STATUS)
+    truth_key = keys.key(deployment, keys.TRUTH)
     recording_path = out / f"{deployment}.mcap"
     recorder = Process(["record", "--out", str(recording_path), "--connect", endpoint,
                         "--set", f"bus.deployment={deployment}"],
@@ -123,12 +123,12 @@ def _run(zp: zenoh.Session, zl: zenoh.Session, endpoint: str, out: Path, deploym
     stamps = _Stamps()
     sent = {status_key: 0, truth_key: 0}
     try:
-        token = keys.key(deployment, keys.stream("proc/{role}/alive"), role="recorder")
+        token = keys.key(deployment, keys.PROC_ALIVE, role="recorder")
         if not session.wait_token(zp, token, START_TIMEOUT_S, recorder.alive):
             raise RuntimeError(f"the recorder did not start (see {recorder.log_path})")
         sub = zl.declare_subscriber(status_key, stamps.on_sample)
-        status = session.declare_publisher(zp, keys.stream("sys/status"), status_key)
-        bulk = session.declare_publisher(zp, keys.stream("truth"), truth_key)
+        status = session.declare_publisher(zp, keys.SYS_STATUS, status_key)
+        bulk = session.declare_publisher(zp, keys.TRUTH, truth_key)
         pad = os.urandom(BULK_BYTES)
         time.sleep(LEAD_S)  # the subscription has reached the publisher's session
         t0 = time.monotonic()

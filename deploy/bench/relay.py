@@ -80,8 +80,7 @@ def _sizes() -> dict[str, int]:
     def floats(n: int) -> np.ndarray:
         return np.full(n, FILL)
 
-    state, setpoint = keys.stream("ctrl/{controller}/state"), keys.stream(
-        "ctrl/{controller}/setpoint")
+    state, setpoint = keys.CTRL_STATE, keys.CTRL_SETPOINT
     n = msg.SYSTEM_JOINTS
     out = {}
     for c in msg.CONTROLLERS:
@@ -111,10 +110,10 @@ def payload_sizes() -> dict[str, int]:
 class _Out:
     """A publisher on one key of the loop and its payload: the header, then zeros."""
 
-    def __init__(self, zs: zenoh.Session, rel: str, controller: str | None = None) -> None:
-        s = keys.stream(rel)
-        key = keys.key(DEPLOYMENT, s, controller)
-        self._pub = session.declare_publisher(zs, s, key)
+    def __init__(self, bus: session.Bus, stream: keys.Stream, controller: str | None = None
+                 ) -> None:
+        key = bus.key(stream, controller)
+        self._pub = bus.publisher(stream, controller)
         self._buf = bytearray(_sizes()[_relative(key)])
 
     def put(self, *header: int) -> None:
@@ -169,13 +168,13 @@ class HardwareRelay:
 
     role = MIRRORS["hardware"]
 
-    def __init__(self, zs: zenoh.Session, period_ns: int, every: int, record: Record,
+    def __init__(self, bus: session.Bus, period_ns: int, every: int, record: Record,
                  stop: StopFlag) -> None:
         self.inputs = board.Inputs()
         self.period_ns, self.every, self.record, self.stop = period_ns, every, record, stop
-        self.out = [_Out(zs, "ctrl/{controller}/state", c) for c in msg.CONTROLLERS]
-        self.sub = self.inputs.subscribe(zs, DEPLOYMENT, "ctrl/{controller}/setpoint")
-        self.puma = keys.key(DEPLOYMENT, keys.stream("ctrl/{controller}/setpoint"), "puma")
+        self.out = [_Out(bus, keys.CTRL_STATE, c) for c in msg.CONTROLLERS]
+        self.sub = self.inputs.subscribe(bus, keys.CTRL_SETPOINT)
+        self.puma = bus.key(keys.CTRL_SETPOINT, "puma")
         self.tick = 0
 
     def cycles(self) -> list[board.Cycle]:
@@ -211,15 +210,13 @@ class ServoCommRelay:
 
     role = MIRRORS["servo_comm"]
 
-    def __init__(self, zs: zenoh.Session) -> None:
+    def __init__(self, bus: session.Bus) -> None:
         self.inputs = board.Inputs()
-        self.sub_state = self.inputs.subscribe(zs, DEPLOYMENT, "ctrl/{controller}/state")
-        self.sub_setpoint = self.inputs.subscribe(zs, DEPLOYMENT, "sys/setpoint")
-        state = keys.stream("ctrl/{controller}/state")
-        self.bits = {keys.key(DEPLOYMENT, state, c): 1 << i
-                     for i, c in enumerate(msg.CONTROLLERS)}
-        self.out_state = _Out(zs, "sys/state")
-        self.out_setpoint = [_Out(zs, "ctrl/{controller}/setpoint", c) for c in msg.CONTROLLERS]
+        self.sub_state = self.inputs.subscribe(bus, keys.CTRL_STATE)
+        self.sub_setpoint = self.inputs.subscribe(bus, keys.SYS_SETPOINT)
+        self.bits = {bus.key(keys.CTRL_STATE, c): 1 << i for i, c in enumerate(msg.CONTROLLERS)}
+        self.out_state = _Out(bus, keys.SYS_STATE)
+        self.out_setpoint = [_Out(bus, keys.CTRL_SETPOINT, c) for c in msg.CONTROLLERS]
         self.tick = -1
         self.seen = 0  # bits of the controllers whose state of self.tick came
         self.every_bit = (1 << len(msg.CONTROLLERS)) - 1
@@ -256,11 +253,11 @@ class KinematicsRelay:
 
     role = MIRRORS["kinematics"]
 
-    def __init__(self, zs: zenoh.Session, every: int) -> None:
+    def __init__(self, bus: session.Bus, every: int) -> None:
         self.inputs = board.Inputs()
         self.every = every
-        self.sub = self.inputs.subscribe(zs, DEPLOYMENT, "sys/state")
-        self.out = _Out(zs, "sys/setpoint")
+        self.sub = self.inputs.subscribe(bus, keys.SYS_STATE)
+        self.out = _Out(bus, keys.SYS_SETPOINT)
 
     def cycles(self) -> list[board.Cycle]:
         return [self.cycle]
@@ -325,11 +322,11 @@ def cmd_relay(args: argparse.Namespace) -> int:
     if args.role == "servo_comm":
         return board.serve(role, zconfig, ServoCommRelay, cfg, stop, logger)
     if args.role == "kinematics":
-        return board.serve(role, zconfig, lambda zs: KinematicsRelay(zs, every), cfg, stop,
+        return board.serve(role, zconfig, lambda bus: KinematicsRelay(bus, every), cfg, stop,
                            logger)
     record = Record()
-    code = board.serve(role, zconfig, lambda zs: HardwareRelay(
-        zs, round(args.tick_s * 1e9), every, record, stop), cfg, stop, logger)
+    code = board.serve(role, zconfig, lambda bus: HardwareRelay(
+        bus, round(args.tick_s * 1e9), every, record, stop), cfg, stop, logger)
     logger.info("%d samples, %d overruns -> %s", record.save(args.out), record.overruns,
                 args.out)
     return code

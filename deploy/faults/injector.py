@@ -40,17 +40,16 @@ class InjectError(RuntimeError):
 
 class Injector:
     def __init__(self, zs: zenoh.Session, deployment: str, sender: str = "injector") -> None:
-        self.zs, self.deployment, self.sender = zs, deployment, sender
+        self.bus, self.sender = session.Bus(zs, deployment), sender
         self._cv = threading.Condition()
         self._replies: dict[tuple[str, int], dict[str, Any]] = {}  # (replier, command seq)
         self._stats = DecodeStats()
-        self._command = keys.stream("fault/{role}")
         self._pubs: dict[str, Any] = {}
         # one per key: each key's seq counts that key's commands (one shared count showed as
         # sequence gaps on every fault/<role> key in the recording)
         self._encs: dict[str, Encoder] = {}
-        self._sub = zs.declare_subscriber(
-            keys.wildcard(deployment, keys.stream("fault/reply/{role}")), self._on_reply)
+        self._sub = zs.declare_subscriber(self.bus.subscription(keys.FAULT_REPLY),
+                                          self._on_reply)
 
     def _on_reply(self, sample: zenoh.Sample) -> None:
         m = self._stats.decode(msg.FAULT_REPLY, sample.payload.to_bytes())
@@ -61,8 +60,7 @@ class Injector:
 
     def _publisher(self, role: str) -> tuple[Any, Encoder]:
         if role not in self._pubs:
-            self._pubs[role] = session.declare_publisher(
-                self.zs, self._command, keys.key(self.deployment, self._command, role=role))
+            self._pubs[role] = self.bus.publisher(keys.FAULT, role=role)
             self._encs[role] = Encoder(msg.FAULT_COMMAND, self.sender, validate=True)
         return self._pubs[role], self._encs[role]
 

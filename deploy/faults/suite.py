@@ -283,11 +283,9 @@ def infeasible(run: FaultRun) -> None:
     mark = run.begin("infeasible commands", "step +2.5 rad, 2x velocity, out of limits, "
                      f"NaN/Inf, {INFEASIBLE_EACH} each at 1 kHz (as servo_comm)",
                      counters={"rejected_limits": 1, "rejected_invalid": 1})
-    stream = keys.stream(SETPOINTS)
     limits = invalid = 0
     with run.session_as("servo_comm") as zs:
-        pub = session.declare_publisher(zs, stream, keys.key(run.cfg.bus.deployment, stream,
-                                                             "puma"))
+        pub = session.Bus(zs, run.cfg.bus.deployment).publisher(keys.CTRL_SETPOINT, "puma")
         enc = codec.Encoder(msg.SETPOINT, "servo_comm/rogue", joints=6)
         for _, q, qdot in kinds:
             limits += _paced(lambda q=q, qdot=qdot: pub.put(enc.encode(
@@ -320,10 +318,9 @@ def hostile(run: FaultRun) -> None:
                      "1 kHz on ctrl/*/setpoint, sys/setpoint, ops/command",
                      counters={"rejected_invalid": 1})
     sent = 0
-    targets = (("servo_comm", [keys.key(d, keys.stream(SETPOINTS), c)
-                               for c in msg.CONTROLLERS]),
-               ("kinematics", [keys.key(d, keys.stream("sys/setpoint"))]),
-               ("operator", [keys.key(d, keys.stream("ops/command"))]))
+    targets = (("servo_comm", [keys.key(d, keys.CTRL_SETPOINT, c) for c in msg.CONTROLLERS]),
+               ("kinematics", [keys.key(d, keys.SYS_SETPOINT)]),
+               ("operator", [keys.key(d, keys.OPS_COMMAND)]))
     for role, key_exprs in targets:
         with run.session_as(role) as zs:
             pubs = [zs.declare_publisher(k) for k in key_exprs]
@@ -509,7 +506,7 @@ def flood(run: FaultRun) -> None:
     run.moving(1.0)
     d = run.cfg.bus.deployment
     captured: list[bytes] = []
-    sp = keys.stream("sys/setpoint")
+    sp = keys.SYS_SETPOINT
     with run.session_as("recorder") as zr:  # the one role that may listen to set-points
         sub = zr.declare_subscriber(keys.key(d, sp),
                                     lambda s: captured.append(s.payload.to_bytes()))
@@ -527,7 +524,7 @@ def flood(run: FaultRun) -> None:
     kin.signal(signal.SIGSTOP)
     try:
         with run.session_as("kinematics") as zs:
-            pub = session.declare_publisher(zs, sp, keys.key(d, sp))
+            pub = session.Bus(zs, d).publisher(sp)
             payload = captured[-1]
             sent = _paced(lambda: pub.put(payload), 10_000.0, seconds=0.5)
             pub.undeclare()
@@ -555,7 +552,7 @@ def rogue_sessions(run: FaultRun) -> None:
     before = run.counters().get("puma", {})
     d = run.cfg.bus.deployment
     with run.session_as("monitor") as zs:
-        pub = zs.declare_publisher(keys.key(d, keys.stream(SETPOINTS), "puma"))
+        pub = zs.declare_publisher(keys.key(d, keys.CTRL_SETPOINT, "puma"))
         for _ in range(1000):
             pub.put(b"\x00" * 16)
         pub.undeclare()

@@ -44,26 +44,20 @@ class Operator:
         self.controllers: dict[str, Message] = {}
         self.alive: set[str] = set()  # roles holding proc/<role>/alive
         self.stats = DecodeStats()
-        d = deployment
+        bus = session.Bus(zs, deployment)
         self.replies: dict[int, Message] = {}  # the boards' answers to our commands, by seq
         self.sender = sender
-        st = {rel: keys.stream(rel) for rel in ("sys/status", "sys/diag", "ops/command",
-                                                  "ops/reply/{role}",
-                                                  "ctrl/{controller}/status",
-                                                  "proc/{role}/alive")}
         self._subs = [
-            zs.declare_subscriber(keys.key(d, st["sys/status"]),
+            zs.declare_subscriber(bus.subscription(keys.SYS_STATUS),
                                   self._keep("status", msg.SYSTEM_STATUS)),
-            zs.declare_subscriber(keys.key(d, st["sys/diag"]),
+            zs.declare_subscriber(bus.subscription(keys.SYS_DIAG),
                                   self._keep("diag", msg.SOLVER_DIAGNOSTICS)),
-            zs.declare_subscriber(keys.wildcard(d, st["ctrl/{controller}/status"]),
-                                  self._on_controller),
-            zs.declare_subscriber(keys.wildcard(d, st["ops/reply/{role}"]), self._on_reply),
-            zs.liveliness().declare_subscriber(keys.wildcard(d, st["proc/{role}/alive"]),
+            zs.declare_subscriber(bus.subscription(keys.CTRL_STATUS), self._on_controller),
+            zs.declare_subscriber(bus.subscription(keys.OPS_REPLY), self._on_reply),
+            zs.liveliness().declare_subscriber(bus.subscription(keys.PROC_ALIVE),
                                                self._on_alive, history=True),
         ]
-        self._pub = session.declare_publisher(zs, st["ops/command"],
-                                              keys.key(d, st["ops/command"]))
+        self._pub = bus.publisher(keys.OPS_COMMAND)
         self._enc = Encoder(msg.OPERATOR_COMMAND, sender, validate=True)
 
     def _keep(self, attr: str, schema: Any) -> Callable[[zenoh.Sample], None]:

@@ -332,7 +332,7 @@ def run(deployment: str, zconfig: zenoh.Config, out: Path, stop: StopFlag,
             # Declared after the subscriptions: whoever waits for it knows recording has begun.
             # Held until the session closes, after the file is complete: its end means that too.
             _alive = session.declare_token(
-                zs, keys.key(deployment, keys.stream("proc/{role}/alive"), role=ROLE))
+                zs, keys.key(deployment, keys.PROC_ALIVE, role=ROLE))
             _schedule(capture, logger)
             logger.info("recording %d key expressions of deployment %s into %s", len(subs),
                         deployment, out)

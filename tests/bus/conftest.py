@@ -44,14 +44,14 @@ START_TIMEOUT_S = 60.0  # emulator start (imports, numba cache): ~1-3 s, >30 s s
 MESSAGE_TIMEOUT_S = 10.0  # one tick's messages; in practice well under a millisecond
 LOSS_GRACE_S = 0.25  # a state missing this long after its tick's other messages: lost
 
-STATE = keys.stream("ctrl/{controller}/state")
-STATUS = keys.stream("ctrl/{controller}/status")
-SETPOINT = keys.stream("ctrl/{controller}/setpoint")
-COMMAND = keys.stream("ctrl/{controller}/command")
-PROC_ALIVE = keys.stream("proc/{role}/alive")
-SENSORS = keys.stream("sensors/raw")
-TRUTH = keys.stream("truth")
-TICK = keys.stream("clock/tick")
+STATE = keys.CTRL_STATE
+STATUS = keys.CTRL_STATUS
+SETPOINT = keys.CTRL_SETPOINT
+COMMAND = keys.CTRL_COMMAND
+PROC_ALIVE = keys.PROC_ALIVE
+SENSORS = keys.SENSORS_RAW
+TRUTH = keys.TRUTH
+TICK = keys.CLOCK_TICK
 
 # The test client's own transmit queue: zenoh's default holds 2 batches per priority and drops
 # a DROP message after 1 ms of a full queue; an express message is a batch of its own, so a

@@ -15,7 +15,7 @@ from handarm.protocol import interposer, keys, session
 from handarm.protocol.fault_spec import FaultSpec
 from handarm.protocol.interposer import InterposedPublisher, Interposer
 
-SETPOINT = keys.stream("sys/setpoint")
+SETPOINT = keys.SYS_SETPOINT
 N = 100
 PERIOD_S = 0.001  # about the real 1 kHz
 ARRIVAL_TIMEOUT_S = 5.0

@@ -40,7 +40,7 @@ def test_router_and_emulator_stop_cleanly_on_signals(sig: int) -> None:
                                     stderr=subprocess.PIPE, text=True)
         # Up when its liveliness token is visible on the bus.
         with session.open_session(session.make_config("client", [endpoint])) as zs:
-            alive = keys.key("default", keys.stream("ctrl/{controller}/alive"), "puma")
+            alive = keys.key("default", keys.CTRL_ALIVE, "puma")
             assert session.wait_token(zs, alive, 60.0), \
                 "the emulator's liveliness token never appeared"
         code, took = stop(emulator, sig)

@@ -29,7 +29,7 @@ SETPRIV = shutil.which("setpriv")  # util-linux: runs a command without a capabi
 # (policy, priority) as the kernel has them
 CHILD = """
 import json, logging, os, sys, threading
-from handarm import realtime
+from handarm.runtime import realtime
 logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
 stop = threading.Event()
 before = threading.Thread(target=stop.wait); before.start()

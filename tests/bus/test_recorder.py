@@ -38,8 +38,8 @@ from handarm.runtime.net import free_port
 
 START_TIMEOUT_S = 30.0
 SETTLE_S = 1.0  # after the last put, for the recorder to receive it (it takes ~0.1 s)
-STATE = keys.stream("ctrl/{controller}/state")
-SENSORS = keys.stream("sensors/raw")
+STATE = keys.CTRL_STATE
+SENSORS = keys.SENSORS_RAW
 N_STATES = 2000
 GAP = 5
 NOT_MSGPACK = b"\xc1 is never valid msgpack"
@@ -67,7 +67,7 @@ def recorder(router: str, tmp_path: Path) -> Iterator[Recorder]:
 
 def wait_token(zs: zenoh.Session, rec: Recorder) -> None:
     """Until the recorder's proc/recorder/alive token is seen: its subscriptions exist."""
-    token = keys.key(rec.deployment, keys.stream("proc/{role}/alive"), role="recorder")
+    token = keys.key(rec.deployment, keys.PROC_ALIVE, role="recorder")
     assert session.wait_token(zs, token, START_TIMEOUT_S, rec.process.alive), \
         "no recorder token\n" + rec.process.log_tail()
 

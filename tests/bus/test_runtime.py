@@ -33,7 +33,7 @@ def router_threads(tmp_path: Path) -> tuple[Counter[str], int]:
     router = Process(["router", "--listen", endpoint], tmp_path / "router.log", name="router")
     try:
         wait_listening(port, 30.0)
-        stream = keys.stream("sys/setpoint")
+        stream = keys.SYS_SETPOINT
         key = keys.key("rt", stream)
         with session.open_session(session.make_config("client", connect=[endpoint])) as zs:
             sub = session.declare_subscriber(zs, stream, key)

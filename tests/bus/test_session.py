@@ -19,7 +19,7 @@ from handarm.protocol import session as zs
 from handarm.runtime.net import free_port
 
 DEPLOYMENT = "bustest"
-STATE = keys.stream("ctrl/{controller}/state")
+STATE = keys.CTRL_STATE
 
 
 @pytest.fixture
@@ -101,7 +101,7 @@ def test_100_states_through_the_router_in_order(
         assert (msg["seq"], msg["origin_ns"]) == (i + 1, t_sent[i])
         np.testing.assert_array_equal(msg["q"], state_fields(i)["q"])
         # the table's QoS travelled with the samples; the router stamped them (HLC)
-        qos = keys.stream("ctrl/{controller}/state").qos
+        qos = keys.CTRL_STATE.qos
         assert sample.priority == getattr(zenoh.Priority, qos.priority)
         assert sample.congestion_control == getattr(zenoh.CongestionControl, qos.congestion)
         assert sample.express is qos.express
@@ -176,7 +176,7 @@ def test_open_session_closes_on_an_exception(router: str) -> None:
 
 def test_liveliness_token(clients: tuple[zenoh.Session, zenoh.Session]) -> None:
     a, b = clients
-    key = keys.key(DEPLOYMENT, keys.stream("ctrl/{controller}/alive"), controller="hand_b")
+    key = keys.key(DEPLOYMENT, keys.CTRL_ALIVE, controller="hand_b")
     token = zs.declare_token(a, key)
     try:
         # The declaration reaches the router asynchronously: ask until it answers (<= 10 s).
@@ -188,7 +188,7 @@ def test_liveliness_token(clients: tuple[zenoh.Session, zenoh.Session]) -> None:
     finally:
         token.undeclare()
     with pytest.raises(ValueError, match="liveliness"):
-        zs.declare_publisher(a, keys.stream("ctrl/{controller}/alive"), key)
+        zs.declare_publisher(a, keys.CTRL_ALIVE, key)
 
 
 def cfg_json(cfg: zenoh.Config, path: str) -> Any:

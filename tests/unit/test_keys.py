@@ -46,3 +46,13 @@ def test_the_recorder_hears_every_message_stream_and_the_supervisor_no_truth() -
             assert keys.wildcard("d", s) in recorded, s.key
     for role in ("servo_comm", "force_acq", "kinematics"):
         assert "handarm/d/truth" not in keys.subscriptions("d", role)
+
+
+def test_every_row_has_its_constant() -> None:
+    """keys.CTRL_STATE etc. are the table's rows, one constant each, named after the key."""
+    constants = {name: v for name, v in vars(keys).items() if isinstance(v, keys.Stream)}
+    assert sorted(id(v) for v in constants.values()) == sorted(id(s) for s in keys.STREAMS)
+    for name, s in constants.items():
+        assert keys.stream(s.key) is s
+        words = s.key.replace("{controller}/", "").replace("/{role}", "").replace("{role}/", "")
+        assert name == words.replace("ctrl/", "ctrl_").replace("/", "_").upper(), (name, s.key)

@@ -22,7 +22,7 @@ DEPLOYMENT = "unit"
 def queued(n: int, out: io.BytesIO | None = None) -> recorder.Recorder:
     rec = recorder.Recorder(DEPLOYMENT, Writer(out or io.BytesIO()))
     rec.writer.start()
-    key = keys.key(DEPLOYMENT, keys.stream("proc/{role}/heartbeat"), role="kinematics")
+    key = keys.key(DEPLOYMENT, keys.PROC_HEARTBEAT, role="kinematics")
     enc = codec.Encoder(msg.HEARTBEAT, "kinematics")
     rec.queue.extend((key, enc.encode({"period_ms": 50.0}), 10**9 + i) for i in range(n))
     return rec
@@ -51,7 +51,7 @@ def test_the_judge_counts_the_unwritten_as_lost_in_the_last_window(tmp_path: Pat
         writer = Writer(f)
         rec = recorder.Recorder(DEPLOYMENT, writer)
         writer.start()
-        key = keys.key(DEPLOYMENT, keys.stream("proc/{role}/heartbeat"), role="kinematics")
+        key = keys.key(DEPLOYMENT, keys.PROC_HEARTBEAT, role="kinematics")
         enc = codec.Encoder(msg.HEARTBEAT, "kinematics")
         rec.queue.extend((key, enc.encode({"period_ms": 50.0}, t_ns=10**9 + i), 10**9 + i)
                          for i in range(recorder.BATCH + 7))

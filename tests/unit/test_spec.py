@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import subprocess
 import sys
 from pathlib import Path
@@ -75,9 +76,17 @@ def test_contract_sections_are_in_it(text: str) -> None:
         assert word in text, word
 
 
-def test_joint_names_match_the_controllers() -> None:
-    assert set(spec.JOINT_NAMES) == set(m.CONTROLLERS)
-    for c, names in spec.JOINT_NAMES.items():
-        assert len(names) == m.CONTROLLER_JOINTS[c]
-    assert len(spec.SYSTEM_JOINT_NAMES) == m.SYSTEM_JOINTS
-    assert len(set(spec.SYSTEM_JOINT_NAMES)) == m.SYSTEM_JOINTS
+def test_the_joint_map_matches_the_models() -> None:
+    """protocol/messages.py's one joint map: the controllers' slices tile the hand-arm model's
+    15 joints in order, the hand's joints are the fingers' in turn, and the puma-finger model
+    (the Puma + finger 1) is the map's first nine."""
+    from handarm.kinematics import models
+    from handarm.kinematics.models.salisbury import FINGER
+
+    ends = [(sl.start, sl.stop) for sl in m.CONTROLLER_SLICES.values()]
+    assert ends[0][0] == 0 and ends[-1][1] == models.get("hand-arm").n == m.SYSTEM_JOINTS
+    assert all(a[1] == b[0] for a, b in itertools.pairwise(ends))
+    hand = m.SYSTEM_JOINT_NAMES[m.CONTROLLER_SLICES["hand_a"].start:]
+    assert hand == tuple(f"f{f}_{n}" for f in (1, 2, 3) for n in FINGER.names)
+    assert len(m.CONTROLLER_JOINT_NAMES["puma"]) == 6
+    assert models.get("puma-finger").n == 6 + len(FINGER.names)
