@@ -287,7 +287,9 @@ class ServoComm:
         self.stats = {name: DecodeStats() for name in ("state", "status", "setpoint", "ops",
                                                        "heartbeat", "fault")}
         self.setpoint_seq = SeqTracker()
-        self.period_ticks = 0  # the controllers' set-point period (from their status)
+        # the controllers' set-point period, from the configuration they share with us; their
+        # status says theirs, and a controller on another period is a fault (_drain_status)
+        self.period_ticks = round(cfg.emulator.setpoint_period_s / cfg.emulator.tick_s)
         self.next_due = 0
         self.guard_generation = -1
         self.forwarded = self.rejected = 0
@@ -368,7 +370,7 @@ class ServoComm:
             return
         with self.lock:
             mode, generation = self.supervisor.mode, self.supervisor.generation
-        if mode not in ("READY", "RUNNING") or self.period_ticks == 0:
+        if mode not in ("READY", "RUNNING"):
             return
         if generation != self.guard_generation:
             self.guard.forget()
@@ -444,8 +446,10 @@ class ServoComm:
             self.supervisor.controller_faults[c] = m["fault"]
             self.supervisor.refine(c, m["fault"])
             period = round(m["setpoint_period_ms"] * 1e-3 / self.tick_s)
-            if period >= 1:
-                self.period_ticks = period
+            if period != self.period_ticks:
+                self.supervisor.trip(f"controller {c}: set-point period {period} ticks, "
+                                     f"configured {self.period_ticks} (emulator."
+                                     "setpoint_period_s must be the same in every process)")
 
     def _drain_alive(self) -> None:
         for sub in self.sub_alive:

@@ -6,9 +6,12 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
+from handarm.deploy.ops.operator import Operator
+from handarm.deploy.system.processes import Process
 from handarm.protocol import keys, session
 from handarm.runtime.net import free_port, wait_listening
 
@@ -69,3 +72,33 @@ def test_an_unreachable_router_is_a_clear_error() -> None:
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     assert "cannot open the zenoh session" in proc.stderr
+
+
+def test_servo_comm_refuses_controllers_on_another_set_point_period(tmp_path: Path) -> None:
+    """servo_comm takes the set-point period from the configuration; a controller whose
+    status reports another one is a safe hold that names both (the two processes were given
+    different emulator.setpoint_period_s), never a silent switch to the controller's."""
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    alone = ["--set", "supervisor.servo_comm.required=[]"]  # no force_acq, no kinematics
+    procs = [Process(["router", "--listen", endpoint], tmp_path / "router.log")]
+    try:
+        wait_listening(port, 30.0)
+        procs.append(Process(["emulator", "--connect", endpoint, "--set",
+                              "emulator.setpoint_period_s=0.004"], tmp_path / "emulator.log"))
+        procs.append(Process(["board", "servo_comm", "--connect", endpoint, *alone],
+                             tmp_path / "servo_comm.log"))
+        with session.open_session(session.make_config("client", [endpoint],
+                                                      observer="monitor")) as zs:
+            op = Operator(zs, "default", "pytest")
+            try:
+                op.wait(lambda o: o.mode() == "SAFE_HOLD", 90.0, "a safe hold",
+                        check=lambda: None if all(p.alive() for p in procs) else
+                        pytest.fail("a process died"))
+                fault = str(op.status["fault"]) if op.status else ""
+            finally:
+                op.close()
+        assert "set-point period 4 ticks, configured 1" in fault, fault
+    finally:
+        for p in reversed(procs):
+            p.stop()
