@@ -6,9 +6,9 @@ the report's surface at x = 1.05 gives F along -x.
 
 K_F is a compliance (m/N): a model of the environment F = -k (x - x_s) gives the position
 x = x_s - F / k, so the force error e_F = F_d - F displaces the motion reference by
--K_F e_F. With a proportional K_F alone the steady force is F_d + (x_d - x) / K_F, not F_d
-(PAPER-NOTES.md), so along the force-controlled rows the reference is driven by the force error
-itself, proportional plus integral:
+-K_F e_F. With a proportional K_F alone (the report's Fig. 4) the steady force is
+F_d + (x_d - x) / K_F, not F_d, so along the force-controlled rows the reference is driven by
+the force error itself, proportional plus integral:
 
     z_{n+1} = z_n + T k_i e_F,n            x_ref = x_anchor - K_F (e_F + z)
 

@@ -3,8 +3,9 @@
 qdot_S = qdot_A + a1 qdot_N1 + a2 qdot_N2 + a3 qdot_N3: a1 blocks the arm (P_F), a2 blocks the
 finger (P_P), a3 restores the finger posture (eq. 19).
 
-The latch rule (PAPER-NOTES.md: eq. 20 applied literally makes a1 jump back to 1 as soon as the
-finger re-enters its threshold box, which is not Fig. 8's behaviour). This project's rule:
+The latch rule (the report leaves it open: eq. 20 applied literally makes a1 jump back to 1 as
+soon as the finger re-enters its threshold box, which is not Fig. 8's behaviour). This
+project's rule:
 
 1. Unlatched, a1 = 1 while every finger joint is inside its [low, high] threshold and
    |e| < e_max (eq. 20, first case).

@@ -9,7 +9,8 @@ With J_S = [J_P  J_F] (arm columns, finger/hand columns) and the basic solution 
 
 For the whole hand, J_F is the stacked hand Jacobian [J_Hf; J_Hd] (the hand-arm model's task
 rows already are object pose then fingertip distances), so the P_F formula is the report's P_H
-with J_Hd qdot_HN = 0 kept as well (PAPER-NOTES.md). J_S qdot_N = 0 holds exactly where
+with J_Hd qdot_HN = 0 kept as well (the report's P_H uses J_Hf^+ alone, which does not keep
+the fingertip distances). J_S qdot_N = 0 holds exactly where
 J_P qdot_PA lies in Range(J_F) (resp. J_F qdot_FA in Range(J_P)) and no damping acts.
 
 The functions below build each term from an explicit J^+ (`linalg.damped_pinv`), and P_F,

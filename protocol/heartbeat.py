@@ -2,8 +2,9 @@
 
 A liveliness token shows that a session is connected; a process stopped by SIGSTOP (or
 starved) keeps its connection, and its token, until zenoh's lease expires (10 s). A
-heartbeat stops at once: consumers time it out after 3.5 of its periods (the CANopen rule,
-shared/reference/safety-anchors.md). `beat(now_s)` is called often; it publishes when due.
+heartbeat stops at once: consumers time it out after 3.5 of its periods (CANopen's rule: a
+consumer's timeout above the producer's period). `beat(now_s)` is called often; it publishes
+when due.
 """
 
 from __future__ import annotations

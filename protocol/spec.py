@@ -272,8 +272,11 @@ PUBLISHING = """\
 FAULTS = """\
 ## Watchdogs, heartbeats, fault reports and fault injection
 
-Every consumer checks the age and the order of what it uses (the defaults follow
-shared/reference/safety-anchors.md):
+Every consumer checks the age and the order of what it uses. The defaults follow the
+interfaces people trust: Universal Robots' external control (a 20 ms command timeout, 2-200 ms,
+never off), libfranka (20 lost or late commands abort the motion), CANopen's heartbeat rule (a
+consumer's timeout above the producer's period: 3.5 periods here), and IEC 60204-1's stop
+category 2 for the safe hold (a controlled stop, power kept, standstill held):
 
 | who | watches | fault after | then |
 |---|---|---|---|

@@ -61,8 +61,9 @@ joint 2, 8.8 N m on joint 3) needs <= 67 % of tau_max (Kp 0.05 + max|tau_g| over
 do, and are clipped. A static error e sticks when |Kp e| < Tc: Coulomb friction leaves a
 dead band of Tc / Kp (Puma joint 1: 19 mrad for +, 21 mrad for -; fingers 1.6-5 mrad).
 
-Tags: [src] robot-data.md (Armstrong 1986 via Corke; joint and velocity limits via the
-kinematics models), [derived] computed from [src], [choice] this project's documented choice.
+Tags: [src] a cited source (Armstrong, Khatib & Burdick 1986 via Corke's Robotics Toolbox and
+Corke & Armstrong-Helouvry 1994; joint and velocity limits via the kinematics models),
+[derived] computed from [src], [choice] this project's documented choice.
 
 Puma 560, joint-side values (motor values times |G|, or G^2 for B). I: joint-space inertia
 diagonal at qn, armature included, held constant. res: encoder resolution 2 pi / (4000 |G|),
@@ -131,9 +132,9 @@ offset does not change gravity) through `kinematics.tree.forward` (after editing
 another module, `make clean-cache`: numba's cache does not see it). With M_i the mass of
 links i..6 and C_i = sum m_k p_k their first moment (base frame), gravity exerts
 z_{i-1} . ((C_i - M_i o_{i-1}) x g), g = (0, 0, -9.81), on joint i; tau_g is its negative.
-At qz: (0, 37.48, 0.249, 0, 0, 0) N m, robot-data.md's derived value; joint 1's axis is
-vertical, so tau_g[0] = 0 at any q. A payload rigidly fixed to link 6 (the hand) is folded
-into link 6 by `with_payload` (exact for gravity).
+At qz: (0, 37.48, 0.249, 0, 0, 0) N m, from those masses and centres of mass [derived];
+joint 1's axis is vertical, so tau_g[0] = 0 at any q. A payload rigidly fixed to link 6 (the
+hand) is folded into link 6 by `with_payload` (exact for gravity).
 """
 
 from __future__ import annotations
@@ -220,7 +221,7 @@ TICK_S = 1e-3
 DEFAULT_SUBSTEPS = 10
 TWO_PI = 2.0 * math.pi
 
-# --- Puma 560 [src] robot-data.md --------------------------------------------------------------
+# --- Puma 560 [src] Armstrong 1986 via Corke, Corke 1996 -------------------------------------
 PUMA_INERTIA = (3.66, 4.41, 0.938, 0.193, 0.171, 0.194)  # kg m^2, diagonal at qn [derived]
 PUMA_GEAR = (-62.61, 107.82, -53.71, 76.04, 71.92, 76.69)
 PUMA_B_MOTOR = (1.48e-3, 0.817e-3, 1.38e-3, 71.2e-6, 82.6e-6, 36.7e-6)  # N m s/rad at the motor

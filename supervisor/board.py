@@ -2,7 +2,7 @@
 
 A board is a few read -> update -> write cycles, each run over and over on its own thread and
 each blocked in a subscriber's `recv()` until its input arrives (the fastest way to receive in
-zenoh-python, shared/reference/zenoh-facts.md). A blocked `recv()` never returns to the
+zenoh-python: no callback thread, no Event to wait on). A blocked `recv()` never returns to the
 interpreter for a signal, so the main thread keeps the signals: it waits for SIGINT/SIGTERM (or
 a loop that died), then lets each loop finish its cycle, calls the board's `shutdown` (its last
 words on the bus), and closes the session, which wakes any loop still blocked in `recv()`.

@@ -43,8 +43,8 @@ class ForceAcqParams:
     contact_N: float = 0.5  # contact when |F| rises above this (leaves below half of it)
     tare_samples: int = 100  # samples averaged by a tare
     # bit-identical readings in a row: frozen (0: never). A live sensor flickers by its noise
-    # (2e-2 N, quantised far finer): 6 equal readings ("no new sample for more than 5
-    # cycles", safety-anchors.md) never happen by chance; a noise-free sensor needs 0 here
+    # (2e-2 N, quantised far finer): 6 equal readings (a frozen stream: "no new sample for
+    # more than 5 cycles") never happen by chance; a noise-free sensor needs 0 here
     frozen_samples: int = 6
     reflex_N: float = 18.0  # |F| of one sensor (tared, unfiltered) above this: safe hold
 

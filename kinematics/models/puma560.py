@@ -1,4 +1,4 @@
-"""Puma 560, standard DH (Corke's Robotics Toolbox model; shared/reference/robot-data.md).
+"""Puma 560, standard DH (Corke's Robotics Toolbox for Python 1.5, models/DH/Puma560.py).
 
 d1 = 0.6718 m includes the pedestal (the MATLAB toolbox uses d1 = 0). Velocity limits from
 Corke 1996 (Table 2.21); the dynamics used by the emulated plant live with the emulator.
@@ -29,7 +29,7 @@ PUMA560 = JointTable(
     q0=(0.0, pi / 4, -pi, 0.0, pi / 4, 0.0),  # qn, well conditioned
 )
 
-# Named poses of robot-data.md.
+# Named poses of the Robotics Toolbox model.
 QZ = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 QR = (0.0, pi / 2, -pi / 2, 0.0, 0.0, 0.0)
 QS = (0.0, 0.0, -pi / 2, 0.0, 0.0, 0.0)

@@ -1,6 +1,7 @@
 """The Salisbury (Stanford/JPL) hand: three identical 3R fingers on a palm.
 
-Geometry is THIS PROJECT'S CHOICE (no reachable source gives it; robot-data.md):
+Geometry is THIS PROJECT'S CHOICE (no reachable source gives the link lengths or joint ranges;
+the kinematic structure follows the literature's description of the hand):
 
 - finger joint 1 (abduction) is perpendicular to joints 2 and 3 (flexion), which are parallel;
   DH rows (d, a, alpha): (0, 25.4 mm, +pi/2), (0, 50.8 mm, 0), (0, 38.1 mm, 0); the fingertip

@@ -252,7 +252,7 @@ def test_task_is_rows_of_fkine_and_jacob0(name: str) -> None:
 @pytest.mark.parametrize(("q", "tool"), [(QZ, (0.4521, -0.1500, 1.1036)),
                                          (QN, (0.5963, -0.1501, 0.6575))], ids=["qz", "qn"])
 def test_puma560_tool_point_at_named_poses(q: np.ndarray, tool: tuple[float, ...]) -> None:
-    """robot-data.md tool points (pedestal included, d1 = 0.6718 m), within 0.1 mm."""
+    """The Robotics Toolbox model's tool points (pedestal in, d1 = 0.6718 m), within 0.1 mm."""
     m = models.get("puma560")
     p = m.fkine(q)[:3, 3]
     assert np.abs(p - np.array(tool)).max() < 1e-4, p

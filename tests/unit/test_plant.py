@@ -52,7 +52,7 @@ def numeric_gravity(q6: np.ndarray, **kw: np.ndarray) -> np.ndarray:
 
 def test_gravity_at_qz_matches_robot_data() -> None:
     tau = P.puma_gravity(QZ)
-    ref = np.array([0.0, 37.48, 0.249, 0.0, 0.0, 0.0])  # robot-data.md [derived]
+    ref = np.array([0.0, 37.48, 0.249, 0.0, 0.0, 0.0])  # Armstrong 1986 via Corke [derived]
     assert tau[1] == pytest.approx(ref[1], rel=0.01)
     assert tau[2] == pytest.approx(ref[2], rel=0.01)
     assert np.all(np.abs(tau[[0, 3, 4, 5]]) < 1e-12)
