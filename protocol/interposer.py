@@ -12,14 +12,11 @@ A process installs it only when its configuration enables fault injection (`faul
 that wiring, and the FaultPort that hands it the specs (protocol/fault_port.py), live in the
 processes. Without it `declare_publisher` returns zenoh's own publisher: no cost at all.
 
-Cost of a put, measured with timeit (200-byte payloads, a peer session with no subscriber,
-where zenoh's own put takes 0.35-0.5 us on the development machine):
-- installed, no fault targets the publisher: none measurable (+0.00-0.05 us, within the
-  noise): the wrapper's `put` attribute *is* zenoh's bound put (one attribute lookup, then the
-  real put), re-pointed when a fault that targets the publisher starts and ends;
-- a fault targets it but selects nothing (a lock, the monotonic clock, one RNG draw): +1.3-1.4
-  us; what a selected message costs besides is its action's (a drop saves the put, a duplicate
-  adds one, a delay or a held-back reorder message is a heap push and a notify).
+Cost of a put: installed, with no fault on the publisher, the wrapper's `put` attribute *is*
+zenoh's bound put (re-pointed when a fault on the publisher starts and ends), so it costs
+nothing; a fault that selects nothing adds a lock, a monotonic clock read and one RNG draw; a
+selected message costs its action (a drop saves the put, a duplicate adds one, a delay or a
+held-back reorder message is a heap push and a notify). Figures: docs/measurements.md.
 
 The decisions are `MessageFault`'s, a pure class with no threads, clock or publisher (its
 tests are tests/unit/test_interposer.py); `Interposer` adds the lock, the monotonic clock and

@@ -32,17 +32,16 @@ REALTIME_FIFO = QoS("REAL_TIME", "DROP", True, "fifo", 64)
 REALTIME_RELIABLE = QoS("REAL_TIME", "BLOCK", True, "fifo", 1024)
 CONTROL = QoS("INTERACTIVE_HIGH", "BLOCK", True, "fifo", 64)
 # Commands that a loop drains while it waits on another input (force_acq on the sensor
-# samples, kinematics on the states): a full FIFO stalls the session's whole reception, the
-# input the loop waits for with it, and nothing drains it again (a flood of 20,000 payloads
-# on ops/command stopped force_acq for good). A ring drops the oldest instead.
+# samples, kinematics on the states): a full FIFO would stall the session's whole reception,
+# the input the loop waits for with it, and nothing would drain it again. A ring drops the
+# oldest instead.
 CONTROL_NEWEST = QoS("INTERACTIVE_HIGH", "BLOCK", True, "ring", 64)
 BULK = QoS("DATA_LOW", "DROP", False, "fifo", 256)
 # What the emulated hardware publishes in real time: never BLOCK. A servo loop does not wait for
-# its host: with BLOCK, a peer that stopped reading (a board shutting down) filled its link's
-# queue and froze the emulator's tick in put() for zenoh's 5 s block timeout (1 launch in 4
-# at stop, in the mesh, deploy/README.md). A full queue holds a put at most wait_before_drop
-# (5 ms), then the newest message is dropped and counted (sequence gaps). In lockstep it all
-# BLOCKs.
+# its host: with BLOCK, a peer that stopped reading (a board shutting down) would freeze the
+# emulator's tick in put() for zenoh's 5 s block timeout. A full queue holds a put at most
+# wait_before_drop (5 ms), then the newest message is dropped and counted (sequence gaps). In
+# lockstep it all BLOCKs.
 HARDWARE = QoS("REAL_TIME", "DROP", True, "fifo", 1024)
 HARDWARE_STATUS = QoS("INTERACTIVE_HIGH", "DROP", True, "fifo", 64)
 

@@ -27,32 +27,26 @@ from .keys import OBSERVER_ROLES, ROLES, QoS, Stream
 
 MODES = ("peer", "client", "router")
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"  # where clients connect unless told otherwise
-# Every session's links. Transmit queues: zenoh's default holds 2 batches per priority and
-# drops a DROP message after 1 ms of a full queue; an express message is a batch of its own, so
-# a process descheduled for a millisecond on a busy 2-core machine lost 4 % of its states
-# (measured with the whole system launched). Deeper queues keep every message; a full queue
-# still drops after the wait below (a DROP stream's newest message wins; the put waits at most
-# this).
+# Every session's links. Transmit queues of 16 batches per priority (zenoh's default: 2, and an
+# express message is a batch of its own), so that a process descheduled for a millisecond keeps
+# its DROP messages; a full queue drops after wait_before_drop (5 ms: the put waits at most
+# this, a DROP stream's newest message wins).
 MAX_MESSAGE_BYTES = 65536
 LINK_CONFIG = {**{f"transport/link/tx/queue/size/{p}": 16 for p in (
     "real_time", "interactive_high", "data_low")},
     "transport/link/tx/queue/congestion_control/drop/wait_before_drop": 5000,
-    # no message of the protocol exceeds 16 KiB (schema.max_bytes): a larger one is garbage
-    # (a 70 KB flood at 1 kHz saturated the router and tripped the watchdog); zenoh drops a
-    # fragmented message above this at the receiving link, before any Python sees it
+    # no message of the protocol exceeds 16 KiB (schema.max_bytes): a larger one is garbage;
+    # zenoh drops a fragmented message above this at the receiving link, before any Python
+    # sees it (a flood of large payloads never reaches the router's routing)
     "transport/link/rx/max_message_size": MAX_MESSAGE_BYTES}
-# Observers never hold the bus. A message of a BLOCK stream (the commands, the statuses, the
-# fault reports) waits, at every hop, for room in the link's queue, and a router's single
-# routing thread waits with it: one session that stopped reading (a recorder starved of CPU, a
-# tool suspended with ^Z) held the router for 5 s (zenoh's block/wait_before_close, then it
-# closed that link), and every loop's messages with it (measured: a subscriber of the
-# system's streams saw nothing for 5.0 s while another was SIGSTOPped 10 s; the stalls of the
-# fault suite, "controller silent 251 ms" then the recorder's link closed). So each observer
+# Observers never hold the bus. A BLOCK message waits at every hop for room in the link's
+# queue, and the router's routing thread waits with it: a session that stops reading would hold
+# every loop's messages for up to zenoh's block/wait_before_close (5 s). So each observer
 # session (keys.OBSERVER_ROLES) opens with a zid of its role's OBSERVER_SLOTS (open_session
 # takes the first free one: zenoh refuses a zid already connected), and every session of the
 # project (router, mesh peers) sends to those zids as DROP (a zenoh QoS overwrite on egress):
 # an observer that falls behind loses messages (the recorder counts them), the loops never
-# wait for it. The same 10 s stop with the overwrite: that subscriber's latency max 4.6 ms.
+# wait for it (docs/decisions.md, "Observers never hold the bus").
 OBSERVER_SLOTS = 16  # concurrent sessions of one observer role on one router
 _ZID_PREFIX = int.from_bytes(b"handarm", "big") << 64  # zids read "68616e6461726d..."
 RETRY_S = 0.1  # between two rounds of an observer's zids, while its connect timeout lasts
@@ -92,27 +86,20 @@ OBSERVERS_NEVER_BLOCK = [{
     "messages": ["put", "delete"], "flows": ["egress"],
     "overwrite": {"congestion_control": "drop"}}]
 # An observer that does not read for a while (starved of CPU, stopped) loses what its link's
-# buffers cannot hold: the router drops toward it rather than wait. The kernel's own tuning
-# keeps a reader's receive buffer near what its throughput needs, well under 1 MB here. A
-# fixed 4 MiB (net.core.rmem_max here; the kernel doubles it) holds ~8 MB more: a recorder
-# SIGSTOPped 5 s in `handarm bench observer` got 4780 of 7000 bulk messages, not 4297. It
-# makes the stall a loss needs longer, it does not prevent one: the fault suite's recorder,
-# starved at normal scheduling, still lost 0.7-5.5 s at a time with it (recorder.py,
-# CAPTURE_PRIORITY).
+# buffers cannot hold: the router drops toward it rather than wait. A fixed 4 MiB receive
+# buffer (the kernel caps it at net.core.rmem_max and doubles it) instead of the kernel's
+# tuning, which keeps a slow reader's buffer small: a longer stall before a loss, not none.
 OBSERVER_LINK = {"transport/link/tcp/so_rcvbuf": 4 << 20}
 PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream", "unixpipe", "serial",
              "vsock")
 # zenoh's threads. By default a process runs up to five tokio runtimes (rx with 2 worker
 # threads, tx, app, acc, net), and a message crosses threads between them: a wake-up each,
-# costly on these VMs' two vCPUs. LEAN_RUNTIME hands rx, acc and net over to the app runtime
-# (one worker): a process's zenoh work is two threads, app (reads, routes, delivers, runs the
-# API) and tx (writes). Measured with the whole system launched, two rounds of 45 s holds
-# alternated in one invocation: 123-127 % of a core in all against 138-141 % with zenoh's
-# default, loop latency p50 1.84-2.07 against 2.31-2.38 ms. Reading and writing must stay on
-# separate threads: with tx handed over too (one thread), a router whose reading blocked on a
-# full BLOCK queue could never drain it (a lockstep emulator test stalled: its tick never came).
-# zenoh reads ZENOH_RUNTIME (RON) once, when the process's first session opens; a value the
-# user set is kept (e.g. more worker threads on a larger machine).
+# costly on two CPUs. LEAN_RUNTIME hands rx, acc and net over to the app runtime (one worker):
+# a process's zenoh work is two threads, app (reads, routes, delivers, runs the API) and tx
+# (writes). Reading and writing stay on separate threads: on one, a router whose reading blocks
+# on a full BLOCK queue can never drain it. zenoh reads ZENOH_RUNTIME (RON) once, when the
+# process's first session opens; a value the user set is kept (e.g. more worker threads on a
+# larger machine).
 ZENOH_RUNTIME = "ZENOH_RUNTIME"
 LEAN_RUNTIME = "(rx: (handover: app), acc: (handover: app), net: (handover: app))"
 
