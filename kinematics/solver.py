@@ -98,7 +98,7 @@ class Workspace:
     """Per-caller buffers (Pinocchio-style data) for one model.
 
     The compiled kernels allocate their own small temporaries: inside numba an allocation
-    costs ~20 ns, passing one more array into a kernel ~50-180 ns.
+    costs less than passing one more array into a kernel.
     """
 
     data: ModelData

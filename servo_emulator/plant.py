@@ -46,9 +46,8 @@ Plant of joint j (decoupled, constant inertia):
   for 4.6 %; fingers 2.8-3.1 % at wn dt = 0.126).
 - Velocity limits `qd_max` are data for the controller's checks; the plant does not enforce
   them (no back-EMF model).
-- Cost (numba, measured on the 2-core development machine, 15 joints): pd_torque ~2 us,
-  step with 10 sub-steps ~8-9 us (median; p99 ~12-20 us), ~0.6 us per extra sub-step; a
-  Python callable tau_ext adds its own cost at every sub-step.
+- Cost: pd_torque and step are compiled (numba), a few microseconds a tick for 15 joints
+  (docs/measurements.md); a Python callable tau_ext adds its own cost at every sub-step.
 
 PD law, per joint at the servo tick: tau = clip(Kp (q_cmd - q_meas) + Kd (qd_cmd - qd_meas)
 + tau_g(q_meas) [if gravity_compensation], -tau_max, tau_max) (the controller knows only the

@@ -11,9 +11,9 @@ write:  each controller's state (once per set-point period, and at once when its
 
 A controller exchanges one state and one set-point with the host per set-point period
 (`setpoint_period_s`; 28 ms is the LSI-11 period of the Unimation controllers); its joint
-processors servo at every tick in between. At the 250 Hz kinematics rate, a state every tick
-sent three of four states that no board used, and their transport and decoding took CPU the
-loop needed (false watchdog trips on two cores).
+processors servo at every tick in between. A state every tick would send, at the 250 Hz
+kinematics rate, three of four states that no board uses, and their transport and decoding
+take the CPU the loop needs.
 
 Fault commands (`fault/emulator`) are taken every FAULT_POLL_TICKS ticks: message faults go to
 the interposer (installed only with fault injection enabled), sensor and controller faults to
@@ -78,10 +78,9 @@ class _Ports:
 class TruthBlock:
     """The ground truth of consecutive ticks, one row per tick, sent as one GroundTruth.
 
-    Each message costs the emulator, the router and the recorder a wake-up of their threads.
-    Blocks of 4 ticks instead of a message per tick took 7.6 % of a core off those three
-    processes (three A/B pairs of 45 s holds). The rows go out every `ticks` ticks (the
-    states' period: in the same wake-up), at a lockstep client's tick and at shutdown.
+    Each message costs the emulator, the router and the recorder a wake-up of their threads,
+    so the rows go out every `ticks` ticks (the states' period: in the same wake-up), at a
+    lockstep client's tick and at shutdown.
     """
 
     def __init__(self, ticks: int) -> None:

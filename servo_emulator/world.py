@@ -96,7 +96,7 @@ class World:
              tau_cmd: np.ndarray, dt: float, substeps: int) -> None:
         """plant.step(params, state, tau_cmd, self.torque, dt, substeps, out=state) in one
         compiled call: the contact torques re-evaluated at every sub-step without returning
-        to Python (10 sub-steps per 1 kHz tick cost ~0.2 ms of the emulator's loop that way).
+        to Python (a Python callable per sub-step costs the 1 kHz loop more than the step).
         A non-finite tau_cmd raises ValueError, the state unchanged."""
         dh, parent, pre = plant.PUMA_CHAIN
         if not _step(params.table, params.arm, dh, parent, pre, params.link_mass,

@@ -46,7 +46,7 @@ def _never(spec: FaultSpec) -> str:
 class Inputs:
     """A board's subscribers, undeclared before its session closes: a loop that has stopped
     leaves its FIFO channel undrained, zenoh's receiving task then blocks on it, and
-    `session.close()` waits for that task forever (a hang seen at every stop of servo_comm).
+    `session.close()` waits for that task forever (servo_comm would hang at every stop).
     A subscriber still borrowed by a loop blocked in `recv()` is skipped: its channel is empty.
     """
 
@@ -136,7 +136,7 @@ def _serve(role: str, zconfig: zenoh.Config, build: Callable[[session.Bus], Boar
         port = FaultPort(bus, role, faulty is not None,
                          faulty.apply if faulty is not None else _never, log)
         # start-up objects (modules, numba's dispatchers, the warm-up's garbage) never again
-        # scanned by the collector: a full collection of them stalled a loop ~100 ms
+        # scanned by the collector: a full collection of them stalls a loop for tens of ms
         gc.collect()
         gc.freeze()
         realtime.promote(cfg.realtime.priority, log, cfg.realtime.required)  # warm-up done

@@ -61,8 +61,7 @@ class KinematicsParams:
     """kinematics: the solver's loop."""
 
     # must divide the servo rate (1 / emulator.tick_s). 250 Hz: at 1 kHz the whole system
-    # saturates a 2-core machine (`handarm bench latency`: 90 % of the cycles late, 637 Hz
-    # reached), at 250 Hz 1.8 % are late; the report's LSI-11 ran at 36 Hz (28 ms)
+    # saturates a 2-core machine (docs/decisions.md); the report's LSI-11 ran at 36 Hz (28 ms)
     rate_hz: float = 250.0
     resume_s: float = 0.5  # after a reset, x_d's offset to the held position fades with this
     forces_max_age: int = 5  # cycles: filtered forces older than this are a fault (stale)

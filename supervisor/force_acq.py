@@ -48,8 +48,8 @@ FAULT = {name: i for i, name in enumerate(msg.SENSOR_FAULTS)}
 class ForceFilter:
     """Tare, filter, transform, contact and faults for the four 3-axis sensors (no I/O).
 
-    The per-sample work is one compiled kernel (`_filter`): as numpy calls it cost ~100 us
-    a sample, a tenth of the 1 kHz sample period."""
+    The per-sample work is one compiled kernel (`_filter`): as numpy calls it would take a
+    tenth of the 1 kHz sample period."""
 
     def __init__(self, params: ForceAcqParams, sample_s: float) -> None:
         self.params = params
@@ -234,8 +234,8 @@ class ForceAcqBoard:
 
     def _skip_start_up(self, sample: zenoh.Sample) -> zenoh.Sample:
         """The newest of the samples queued before the loop first ran (its start-up, a
-        collection and the threads' start, took ~0.3 s on a loaded machine: filtering that
-        backlog first kept the forces that old after the system ran; seen as "forces stale").
+        collection and the threads' start): filtering that backlog first would keep the forces
+        that old once the system runs, a "forces stale" hold.
         Skipped unread (try_recv is far faster than the samples come, so this ends)."""
         skipped = 0
         while (newer := self.sub_raw.try_recv()) is not None:

@@ -175,9 +175,8 @@ class Kinematics:
 
 def warm_up(params: SolverParams) -> int:
     """Run every path of the solver once per model before going live: numba compiles (or
-    loads from its cache) each kernel at its first call, and a first call in the loop (the
-    latch handover at ~1.5 s into Figs. 11-13's line) stalled it for 100+ ms: a watchdog
-    trip.
+    loads from its cache) each kernel at its first call, and a first call in the loop (e.g.
+    at the latch handover of Figs. 11-13's line) would stall it past the watchdog.
     Returns the steps run."""
     steps = 0
     for name in MODEL_JOINTS:
