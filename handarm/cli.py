@@ -2,9 +2,9 @@
 
 Adding a command: write `register(subparsers)` in its module (for a benchmark,
 `register_bench(bench_subparsers)`) and list it in COMMANDS (BENCHES) with a one-line help.
-Only the module of the command being run is imported: `handarm ctl status` starts in a third
-of the time it took when every command's module (numba, matplotlib, ...) was imported, and
-a process started beside a running control loop costs it less.
+Only the module of the command being run is imported (not numba, matplotlib, ... for every
+command): a command starts sooner, and a process started beside a running control loop costs
+it less.
 """
 
 from __future__ import annotations

@@ -135,9 +135,8 @@ class Bus:
     heartbeat_hz: float = 20.0  # proc/<role>/heartbeat; consumers time out after 3.5 periods
     # `handarm launch`: the processes on the router's host link to each other directly (zenoh
     # peers over owner-only unix sockets, deploy/README.md) instead of through the router:
-    # in a hold, half the loop's p99 latency and none of the router's CPU; but between the
-    # local processes the router's access control no longer applies. Off: every message
-    # through the router.
+    # lower latency, less of the router's CPU; but between the local processes the router's
+    # access control no longer applies. Off: every message through the router.
     mesh: bool = False
 
     def __post_init__(self) -> None:

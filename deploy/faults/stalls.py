@@ -1,7 +1,7 @@
 """`handarm stalls`: how long each CPU of this machine goes without running, a probe per CPU.
 
 A 20 ms watchdog assumes that the loop's CPUs run. On a virtual machine they may not: the host
-can leave a vCPU unrun for 10-20 ms (deploy/README.md, "What is left: the host"), and every
+can leave a vCPU unrun for 10-20 ms (docs/measurements.md, "The host"), and every
 thread on it waits, the loop's included. The probe measures those stalls and tells them
 apart from the guest's own. There is one probe process per CPU, pinned to it at SCHED_FIFO
 (priority 98 by default; `handarm faults` runs them at BESIDE_THE_LOOPS). Like cyclictest,
@@ -16,8 +16,8 @@ than `threshold` is a stall. Its kind comes from the probe's run-queue delay ove
   guest held the CPU: a kernel thread (the kernel here does not preempt itself) or a task of
   a higher priority (beside the system, at BESIDE_THE_LOOPS: the loops too).
 
-A probe costs about 2 % of its CPU at the default 2 ms period (1 % at 5 ms, 4 % at 1 ms:
-CPU time of 20 s runs less the start-up's; a vCPU's wake from idle costs a VM exit or two).
+A probe costs a few per cent of its CPU at the default 2 ms period, more at shorter ones (a
+vCPU's wake from idle costs a VM exit or two; figures in docs/measurements.md).
 
 On exit (SIGTERM, or its --duration) each probe writes its stalls as JSON lines, on the
 monotonic clock the recording uses (`stalls-cpuN.jsonl`), and a summary line: what it
@@ -44,11 +44,9 @@ from handarm.deploy.system.processes import Process
 from handarm.runtime import log, realtime
 from handarm.runtime.signals import StopFlag
 
-# The probes' priority beside a running system: above every normal task (a probe at normal
-# scheduling waited behind the recorder and the tools: 1,191 "guest" stalls in a minute),
-# below the loops (FIFO 10), so that a probe never takes a loop's CPU. At 98 they did (each
-# wake preempts a loop thread): the fault suite failed in 3 of 3 runs (the recorder fell
-# behind, and the bus held behind it); it passed in 3 of 3 at normal scheduling, 2 of 2 at 1.
+# The probes' priority beside a running system: above every normal task (at normal scheduling
+# a probe waits behind the recorder and the tools), below the loops (FIFO 10), so that a probe
+# never takes a loop's CPU (at 98 each wake preempts a loop thread).
 BESIDE_THE_LOOPS = 1
 DURATION_S = 60.0
 PERIOD_MS = 2.0

@@ -3,8 +3,8 @@
 Reception is a FIFO channel per subscription (no Python callback on zenoh's side); the main loop
 moves what they hold into a queue (key, payload bytes, wall-clock ns of that move: the receive
 time, to the writer's polling) and drains the queue: it finds the key's row of the key table,
-decodes the message with the codec and writes its compact JSON on the key's channel (orjson: a
-tenth of the json module's cost on these float arrays; the whole system sends ~6,000 messages/s;
+decodes the message with the codec and writes its compact JSON on the key's channel (orjson: far
+cheaper than the json module on these float arrays, at the whole system's message rate;
 message encoding json, schema encoding jsonschema: Foxglove does not decode msgpack), with log
 and publish time = receive time and sequence = the header's seq (modulo 2^32: MCAP's field is
 32 bits). It records what was on the wire: a map the codec refuses is written and counted
@@ -49,38 +49,27 @@ from handarm.runtime.signals import StopFlag
 from . import reader
 
 ROLE = "recorder"
-# zstd (mcap's default): 1.4 ms of one core per MB of JSON, 11:1 on a launch's recording (lz4:
-# 0.8 ms, 6:1): about 1 % of a core at 12,000 messages/s (twice the system's), for half the file
+# zstd (mcap's default): about half lz4's file for about 1 % of a core at the system's rate
 COMPRESSION = CompressionType.ZSTD
 BATCH = 4096  # messages written between two looks at the stop flag
-# At a stop, what is still queued is written for at most this long; the rest is counted
-# `unwritten` and the file finished. Beside two CPU-bound programs the writer (nice 5) fell
-# 505,153 messages behind in a 600 s soak and was killed while writing them: the whole file
-# was lost. Well under the launch's stop timeout (launch.STOP_TIMEOUT_S, 60 s).
+# At a stop, what is still queued is written for at most this long, the rest counted
+# `unwritten`, and the file finished: a writer far behind is never killed mid-file. Well under
+# the launch's stop timeout (launch.STOP_TIMEOUT_S, 60 s).
 DRAIN_AT_STOP_S = 20.0
 # While the writer is behind, the queue holds at most this many messages (~400 B each: ~0.2 GB,
-# ~80 s of the system's 6,000 messages/s); beyond, the oldest are dropped and counted
-# `overflowed`. Dropped from the old end, the recording goes on to the newest, so each drop is
-# also a sequence gap between written messages (the judge's `messages_lost`). Unbounded, a
-# 600 s soak beside two CPU-bound programs queued 737,405 (~0.3 GB).
+# ~80 s of the system's rate); beyond, the oldest are dropped and counted `overflowed`. Dropped
+# from the old end, the recording goes on to the newest, so each drop is also a sequence gap
+# between written messages (the judge's `messages_lost`).
 MAX_QUEUE = 500_000
 OVERFLOW_LOG_S = 5.0  # at most one warning this often while the queue overflows
 # What a subscription holds for the writer: a channel, not a Python callback (less Python on
-# zenoh's receive path). Under saturated cores the router still drops a few DROP-stream
-# messages on their way here (2-4 set-points of ~3,500 that the controllers all received).
+# zenoh's receive path; the channels fill in Rust, whatever the writer's Python does).
 CHANNEL = 1 << 17
-# Scheduling, set once the session and its subscriptions exist. With the loops real-time
-# (SCHED_FIFO at realtime.priority above CAPTURE_PRIORITY), zenoh's threads (the reception)
-# run at SCHED_FIFO CAPTURE_PRIORITY, below every loop, and the writing thread at normal
-# scheduling with the launch's nice: nothing the recorder does can take a CPU from a loop.
-# At normal scheduling the reception got what the loops left of the CPUs: with the loops at
-# ~1.7 of the 2 cores and the host stopping vCPUs for up to 60 ms, its socket went unread
-# for 0.6-5.5 s at a time and everything toward it was dropped (DROP toward observers: a
-# starved observer loses, the bus never waits); one fresh-clone suite lost 114,944 messages,
-# whole scenarios unjudgeable. A reader whose Python holds the GIL for 4 s loses nothing (the
-# channels fill in Rust): it is the reception's CPU that counts. The writer at nice 5 beside
-# two CPU-bound programs fell 412,019 messages behind, so it keeps the launch's nice.
-# With the loops at normal scheduling the writer drops to WRITER_NICE, to yield to them.
+# Scheduling, set once the session and its subscriptions exist: reception below the loops
+# (zenoh's threads at SCHED_FIFO CAPTURE_PRIORITY when the loops run above it), writer at
+# normal scheduling with the launch's nice: the recorder never takes a loop's CPU, and takes
+# all of it from normal tasks. With the loops at normal scheduling the whole recorder stays
+# there and the writer drops to WRITER_NICE, to yield to them (docs/decisions.md).
 CAPTURE_PRIORITY = 1
 WRITER_NICE = 5
 _U32 = 0xFFFFFFFF

@@ -52,7 +52,7 @@ BOARDS = ("servo_comm", "force_acq", "kinematics")
 HARDWARE = ("emulator", *BOARDS)
 STOP_ORDER = ("kinematics", "force_acq", "servo_comm", "emulator", "recorder", "router")
 # Scheduling: on 2 cores the kernel lets a busy thread finish its slice (~1 ms) before a woken
-# one runs, so each hop of the loop waited ~1 ms behind the recorder. Every process runs above
+# one runs, so each hop of the loop would wait behind the recorder. Every process runs above
 # normal where allowed; the recorder's reception runs below the real-time loops and its writer
 # at this nice, or at recorder.WRITER_NICE beside loops at normal scheduling (recorder.py).
 NICE = {"recorder": -10, "emulator": -10, "servo_comm": -10, "kinematics": -10,
@@ -195,9 +195,9 @@ class System:
         """A mesh member's session options and socket: a peer listening on a unix socket of
         its own, new at each start, that links to every member running (their sockets exist:
         each start waits for its socket). The launch makes the links, one per pair, not
-        zenoh's gossip: with gossip a peer restarted at once was left without some links, or
-        with every peer dialling every other, one started without any (both seen in the
-        fault suite). A process on another host, and the router, are not members."""
+        zenoh's gossip: with gossip a peer restarted at once can be left without some links,
+        and with every peer dialling every other one can start without any (docs/decisions.md,
+        "The mesh"). A process on another host, and the router, are not members."""
         if self.mesh_dir is None or name == "router" or name in self.hosts:
             return [], None
         self.starts[name] = n = self.starts.get(name, 0) + 1

@@ -2,20 +2,17 @@
 
 The loop processes (router, emulator, servo_comm, force_acq, kinematics) call `promote` after
 their warm-up, when only the loop's work remains: a FIFO thread is never time-sliced against
-its peers of the same priority, so a CPU-bound warm-up at FIFO starved the others (the
-emulator's heartbeat went silent for 671 ms while kinematics warmed up). Threads created later
-(zenoh's, the loops') inherit the policy from their creator (hence no SCHED_RESET_ON_FORK: the
-kernel applies it to every clone, threads too, and the loops' threads ran at normal
-scheduling; the loop processes start no other program). The tools stay at normal scheduling:
-they must never take a CPU from the loop. The recorder's reception runs at SCHED_FIFO 1, below
-every loop, and its writer at normal scheduling (deploy/record/recorder.py, CAPTURE_PRIORITY).
+its peers of the same priority, so a CPU-bound warm-up at FIFO would starve the others.
+Threads created later (zenoh's, the loops') inherit the policy from their creator (hence no
+SCHED_RESET_ON_FORK: the kernel applies it to every clone, threads too, which would put the
+loops' threads back at normal scheduling; the loop processes start no other program). The
+tools stay at normal scheduling: they must never take a CPU from the loop. The recorder's
+reception runs at SCHED_FIFO 1, below every loop, and its writer at normal scheduling
+(deploy/record/recorder.py, CAPTURE_PRIORITY).
 
 Why: with normal scheduling (even at nice -10) a message waits behind whatever else runs on
-its CPU (the recorder, a compiler, a test) for up to a scheduler tick (4 ms here) per hop.
-Measured with the whole system launched, 45 s holds against `realtime.priority=0`, alternated
-in one invocation, two rounds: loop latency p50 1.33-1.53 ms against 2.20-2.21 ms, p99
-2.17-2.18 ms against 3.81-4.05 ms, late cycles 4 and 0 against 17 and 6 (deploy/README.md,
-"Real-time scheduling").
+its CPU (the recorder, a compiler, a test) for up to a scheduler tick per hop
+(docs/decisions.md, "SCHED_FIFO once the warm-up is over").
 
 Permission: root, CAP_SYS_NICE, or an rtprio limit (`ulimit -r`, /etc/security/limits.conf)
 of at least the priority. Without it the process says so in its log (a WARNING naming what
