@@ -17,7 +17,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="endpoint to listen on (repeatable; default tcp/127.0.0.1:7447)")
     p.add_argument("--users", type=Path, metavar="FILE",
                    help="secure the bus: usrpwd authentication with this credentials file "
-                   "(deploy/credentials.py) and the key table's access control, default deny")
+                   "(protocol/credentials.py) and the key table's access control, default deny")
     p.add_argument("--deployment", default="default",
                    help="the deployment whose access control applies (with --users)")
     p.add_argument("--tls-cert", type=Path, metavar="FILE",
