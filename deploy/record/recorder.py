@@ -92,6 +92,7 @@ class _Channel:
     joints: int | None  # per-controller arrays: the key's controller's joint count
     channel_id: int = 0
     messages: int = 0
+    bytes: int = 0  # on the wire, of the messages written
     undecodable: int = 0
     tracker: codec.SeqTracker = field(default_factory=codec.SeqTracker)
     decoded: codec.DecodeStats = field(default_factory=codec.DecodeStats)
@@ -99,7 +100,7 @@ class _Channel:
     senders: dict[str, _Sender] = field(default_factory=dict)
 
     def stats(self) -> dict[str, Any]:
-        return {"schema": self.schema.name, "messages": self.messages,
+        return {"schema": self.schema.name, "messages": self.messages, "bytes": self.bytes,
                 "undecodable": self.undecodable, "invalid": self.decoded.total_rejected,
                 "invalid_reasons": dict(sorted(self.decoded.rejected.items())),
                 "sequence_gaps": self.tracker.lost, "stale": self.tracker.stale,
@@ -228,6 +229,7 @@ class Recorder:
         if not ch.channel_id:
             self._register(key, ch)
         ch.messages += 1
+        ch.bytes += len(payload)
         self.writer.add_message(ch.channel_id, t_ns, data, t_ns, seq & _U32)
 
     @staticmethod
@@ -250,7 +252,7 @@ class Recorder:
         """{"deployment", "totals", "channels": {topic: counts}} (reader.py's format)."""
         channels = {k: ch.stats() for k, ch in sorted(self._channels.items())}
         totals = {name: sum(c[name] for c in channels.values()) for name in (
-            "messages", "sequence_gaps", "stale", "new_epochs", "undecodable", "invalid")}
+            "messages", "bytes", "sequence_gaps", "stale", "new_epochs", "undecodable", "invalid")}
         totals["overflowed"] = self.overflowed
         totals["unwritten"] = self.unwritten
         return {"deployment": self.deployment, "totals": totals, "channels": channels}

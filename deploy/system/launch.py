@@ -46,7 +46,7 @@ from handarm.supervisor.task import to_toml
 
 from . import launch_scenarios
 from .netns import Host
-from .processes import Process
+from .processes import Process, Usage
 
 BOARDS = ("servo_comm", "force_acq", "kinematics")
 HARDWARE = ("emulator", *BOARDS)
@@ -97,9 +97,12 @@ class System:
     deaths: list[str] = field(default_factory=list)
     args: dict[str, list[str]] = field(default_factory=dict)  # each process's command line
     hosts: dict[str, Host] = field(default_factory=dict)  # a process on another host (netns)
-    # CPU use from `mark_cpu` (once running) to the stop: {name: (pid, cpu s)}, then %
-    cpu_mark: tuple[float, dict[str, tuple[int, float]]] | None = None
+    # each process's use from `mark_cpu` (once running) to the stop: its Usage at the mark,
+    # then % of a core and context switches per second (a process restarted is left out)
+    cpu_mark: dict[str, Usage] | None = None
     cpu_percent: dict[str, float] = field(default_factory=dict)
+    switches_per_s: dict[str, dict[str, float]] = field(default_factory=dict)
+    window_ns: tuple[int, int] = (0, 0)  # time.time_ns() at the mark and at the stop
     mesh_dir: Path | None = None  # the peers' unix sockets (a 0700 directory) while running
     starts: dict[str, int] = field(default_factory=dict)  # how often each peer started
     sockets: dict[str, Path] = field(default_factory=dict)  # each peer's current socket
@@ -247,23 +250,25 @@ class System:
                 "no status from servo_comm")) from None
 
     def mark_cpu(self) -> None:
-        """From now on to the stop, each process's CPU use is measured (`cpu_percent`)."""
-        self.cpu_mark = (time.monotonic(), {
-            name: (p.pid, cpu) for name, p in self.processes.items()
-            if (cpu := p.cpu_s()) is not None})
+        """From now on to the stop, each process's CPU use and context switches are measured
+        (`cpu_percent`, `switches_per_s`, over `window_ns`)."""
+        self.window_ns = (time.time_ns(), 0)
+        self.cpu_mark = {name: u for name, p in self.processes.items()
+                         if (u := p.usage()) is not None}
 
     def _take_cpu(self) -> None:
-        """% of one core since `mark_cpu`, per process still the one marked (not restarted)."""
+        """Use since `mark_cpu`, per process still the one marked (not restarted)."""
         if self.cpu_mark is None:
             return
-        t0, marked = self.cpu_mark
-        self.cpu_mark = None
-        wall = time.monotonic() - t0
-        for name, (pid, cpu0) in marked.items():
+        marked, self.cpu_mark = self.cpu_mark, None
+        self.window_ns = (self.window_ns[0], time.time_ns())
+        for name, before in marked.items():
             p = self.processes.get(name)
-            cpu = None if p is None or p.pid != pid else p.cpu_s()
-            if cpu is not None and wall > 0:
-                self.cpu_percent[name] = round(100.0 * (cpu - cpu0) / wall, 1)
+            now = None if p is None or p.pid != before.pid else p.usage()
+            if now is not None and now.t_s > before.t_s:
+                use = now.since(before)
+                self.cpu_percent[name] = use.pop("cpu_percent")
+                self.switches_per_s[name] = use
 
     def stop(self, keep: Sequence[str] = ()) -> dict[str, int]:
         """Stop every process (but those in `keep`) in STOP_ORDER; the exit codes so far."""
@@ -408,6 +413,8 @@ def launch(scenario: str, config_path: Path | None, overrides: Sequence[str], ou
             error = error or f"recording: {e}"
     summary["processes"] = codes
     summary["cpu_percent"] = system.cpu_percent
+    summary["switches_per_s"] = system.switches_per_s
+    summary["window_ns"] = list(system.window_ns)
     summary["dead"] = system.dead
     summary["safe_holds"] = system.safe_holds
     summary["deaths"] = system.deaths

@@ -13,10 +13,12 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
-from handarm.runtime.procstat import cpu_seconds
+from handarm.runtime.procstat import context_switches, cpu_seconds
 
 # -X faulthandler: a process that ignores SIGTERM gets SIGABRT, which dumps every thread's
 # Python stack into its log before it is killed (see Process.stop)
@@ -31,6 +33,24 @@ def _die_with_parent() -> None:
     child only makes the system call."""
     if _PRCTL is not None:
         _PRCTL(PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
+@dataclass(frozen=True)
+class Usage:
+    """What a process had used at one moment (`Process.usage`)."""
+
+    pid: int
+    t_s: float  # time.monotonic() of the reading
+    cpu_s: float  # user + system, every thread
+    voluntary: int  # context switches of its threads: blocked (recv, sleep) ...
+    involuntary: int  # ... or preempted
+
+    def since(self, before: Usage) -> dict[str, float]:
+        """% of one core and switches per second from `before` (the same process) to this."""
+        wall = self.t_s - before.t_s
+        return {"cpu_percent": round(100.0 * (self.cpu_s - before.cpu_s) / wall, 1),
+                "voluntary_per_s": round((self.voluntary - before.voluntary) / wall, 1),
+                "involuntary_per_s": round((self.involuntary - before.involuntary) / wall, 1)}
 
 
 class Process:
@@ -70,11 +90,12 @@ class Process:
     def alive(self) -> bool:
         return self.proc.poll() is None
 
-    def cpu_s(self) -> float | None:
-        """CPU seconds (user + system, every thread) the process has used so far; None once
-        it has been reaped or off Linux (/proc/PID/stat)."""
+    def usage(self) -> Usage | None:
+        """Its CPU time and context switches so far; None once it has been reaped or off
+        Linux (/proc)."""
         try:
-            return cpu_seconds(self.pid)
+            return Usage(self.pid, time.monotonic(), cpu_seconds(self.pid),
+                         *context_switches(self.pid))
         except OSError:
             return None
 

@@ -1,4 +1,4 @@
-"""What Linux's /proc/PID/stat says of a process: its CPU time so far."""
+"""What Linux's /proc says of a process: its CPU time and its context switches so far."""
 
 from __future__ import annotations
 
@@ -11,3 +11,22 @@ def cpu_seconds(pid: int) -> float:
     with open(f"/proc/{pid}/stat", encoding="ascii") as f:
         fields = f.read().rsplit(")", 1)[1].split()  # after the command's name, from field 3
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def context_switches(pid: int) -> tuple[int, int]:
+    """(voluntary, involuntary) context switches of every thread process `pid` has now: a
+    thread that blocks (a recv, a sleep) switches voluntarily, one preempted involuntarily.
+    Threads that have ended are not counted (their switches leave with them). OSError if the
+    process is gone."""
+    voluntary = involuntary = 0
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        try:
+            with open(f"/proc/{pid}/task/{tid}/status", encoding="ascii") as f:
+                for line in f:
+                    if line.startswith("voluntary_ctxt_switches:"):
+                        voluntary += int(line.split()[1])
+                    elif line.startswith("nonvoluntary_ctxt_switches:"):
+                        involuntary += int(line.split()[1])
+        except FileNotFoundError:  # a thread that ended between the listing and the read
+            continue
+    return voluntary, involuntary

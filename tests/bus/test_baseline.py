@@ -150,4 +150,7 @@ def test_run_ticks_counts_a_late_tick_once_and_does_not_catch_up() -> None:
     assert live == [1]
     gaps = np.diff(starts)
     assert gaps[4] >= 5 * period  # the late tick ...
-    assert (gaps[5:] >= 0.9 * period).all()  # ... then the schedule restarts: no burst
+    # ... then the schedule restarts: no burst. Caught up, the missed steps would run back to
+    # back, microseconds apart; a wake-up the machine delays only shortens the next gap
+    # (absolute deadlines), by a few ms at most.
+    assert (gaps[5:] >= 0.25 * period).all()

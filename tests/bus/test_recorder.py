@@ -38,6 +38,10 @@ from handarm.runtime.net import free_port
 
 START_TIMEOUT_S = 30.0
 SETTLE_S = 1.0  # after the last put, for the recorder to receive it (it takes ~0.1 s)
+# Between two puts: about the system's own rate (2,000 messages/s). Sent as fast as Python
+# can, the burst fills the router's queue toward the recorder, an observer, which the router
+# drops toward rather than wait (docs/decisions.md, "Observers never hold the bus").
+PACE_S = 0.0005
 STATE = keys.CTRL_STATE
 SENSORS = keys.SENSORS_RAW
 N_STATES = 2000
@@ -111,6 +115,7 @@ def test_records_what_was_published_with_counts(router: str, recorder: Recorder)
         def put(key: str, payload: bytes) -> None:
             pubs[key].put(payload)
             sent[key].append(payload)
+            time.sleep(PACE_S)
 
         states = codec.Encoder(msg.CONTROLLER_STATE, "emulator/puma", joints=6, validate=True)
         sensors = codec.Encoder(msg.SENSOR_SAMPLE, "emulator", validate=True)
@@ -165,10 +170,12 @@ def test_records_what_was_published_with_counts(router: str, recorder: Recorder)
     stats = reader.stats(recorder.out)
     assert json.loads((recorder.out.parent / "run.mcap.json").read_text()) == stats
     assert stats["deployment"] == d
-    assert stats["totals"] == {"messages": 2202, "sequence_gaps": GAP, "stale": 1,
-                               "new_epochs": 0, "undecodable": 1, "invalid": 1,
-                               "overflowed": 0, "unwritten": 0}
+    wire = {k: sum(len(p) for p in v) for k, v in sent.items()}  # what was written, as sent
+    assert stats["totals"] == {"messages": 2202, "bytes": sum(wire.values()),
+                               "sequence_gaps": GAP, "stale": 1, "new_epochs": 0,
+                               "undecodable": 1, "invalid": 1, "overflowed": 0, "unwritten": 0}
     ch = stats["channels"]
+    assert {k: c["bytes"] for k, c in ch.items()} == wire
     assert (ch[sensors_key]["messages"], ch[sensors_key]["undecodable"]) == (201, 1)
     assert ch[sensors_key]["senders"] == {"emulator": {
         "messages": 201, "sequence_gaps": GAP, "stale": 1, "new_epochs": 0}}
