@@ -37,6 +37,8 @@ COMMANDS = {
     "record": ("handarm.deploy.record.recorder",
                "every message of a deployment into an MCAP file"),
     "relay": ("handarm.deploy.bench.relay", "a pure relay of the latency baseline"),
+    "replica": ("handarm.deploy.bench.replica",
+                "one process's bus traffic without its work (bench cpu's floor)"),
     "stalls": ("handarm.deploy.faults.stalls",
                "how long each CPU goes without running (host vs guest stalls)"),
 }
@@ -45,6 +47,8 @@ BENCHES = {
     "emulator": ("handarm.deploy.bench.emulator", "the emulated hardware in real time"),
     "latency": ("handarm.deploy.bench.latency",
                 "the control loop's latency against a pure relay"),
+    "cpu": ("handarm.deploy.bench.cpu",
+            "each process's CPU and context switches against its bus traffic alone"),
     "observer": ("handarm.deploy.bench.observer",
                  "a BLOCK stream's latency while the recorder is stopped"),
 }

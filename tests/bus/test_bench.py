@@ -64,3 +64,40 @@ def test_bench_observer_a_stopped_recorder_never_holds_the_bus(tmp_path: Path) -
                                                  / base["latency_ms"]["p99"])
     got = stopped["recorder_received"]  # 16 MB/s for 4 s: far more than its buffers hold
     assert 0 < got["bulk"] < 0.9 * got["bulk_sent"] and 0 < got["stamps"] < stopped["stamps"]
+
+
+def test_bench_cpu_json(tmp_path: Path) -> None:
+    """Every process measured, system and floor, from /proc and the recording; the totals,
+    the ratio and the per-process message rates follow from the parts; the floor's replicas
+    carried the system's keys (the sensor samples four per state at 250 Hz: a ratio of counts
+    of one tick loop, whatever the machine's speed)."""
+    out = tmp_path / "bench"
+    proc = subprocess.run([sys.executable, "-m", "handarm.cli", "bench", "cpu", "--duration",
+                           "3", "--json", "--out", str(out), *CI],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    r = json.loads(proc.stdout)
+    assert r == json.loads((out / "bench.json").read_text()) and r["ok"], r.get("error")
+    names = {"emulator", "servo_comm", "force_acq", "kinematics", "recorder", "router"}
+    assert set(r["processes"]) == set(r["floor"]["processes"]) == names
+    most = 100.0 * (os.cpu_count() or 1) + 1.0
+    for p in (*r["processes"].values(), *r["floor"]["processes"].values()):
+        assert 0.0 < p["cpu_percent"] <= most and p["switches_per_s"] > 0, p
+        assert p["switches_per_s"] == pytest.approx(
+            p["voluntary_per_s"] + p["involuntary_per_s"], abs=0.2)
+        assert p["cpu_us_per_message"] == pytest.approx(
+            p["cpu_percent"] * 1e4 / p["msgs_per_s"], rel=0.01)
+    assert r["total_cpu_percent"] == pytest.approx(
+        sum(p["cpu_percent"] for p in r["processes"].values()), abs=0.2)
+    assert r["ratio"] == pytest.approx(r["total_cpu_percent"] / r["floor_cpu_percent"],
+                                       abs=0.01)
+    k = r["keys"]
+    assert k["sensors/raw"]["msgs_per_s"] == pytest.approx(
+        4 * k["ctrl/puma/state"]["msgs_per_s"], rel=0.1)
+    assert k["truth"]["bytes_per_s"] > k["ctrl/puma/state"]["bytes_per_s"] > 0
+    traffic = json.loads((out / "floor" / "traffic.json").read_text())
+    assert set(traffic) == set(k)
+    assert r["processes"]["router"]["msgs_per_s"] > sum(v["msgs_per_s"] for v in k.values())
+    for role in ("emulator", "servo_comm", "force_acq", "kinematics", "recorder"):
+        log = (out / "floor" / f"replica-{role}.log").read_text()
+        assert "stopping:" in log and "Traceback" not in log, log
