@@ -2,7 +2,7 @@
 
 Each test starts `handarm emulator --clock lockstep` (a fresh process per configuration, one
 router per module) and drives it tick by tick through the protocol only (keys, codec, session:
-the LockstepClient of conftest.py): the tick's set-points, then Tick{k}, then the three
+servo_emulator/lockstep.py's LockstepClient): the tick's set-points, then Tick{k}, then the three
 ControllerStates of tick k. Predictions use the kinematic model (positions, limits) and the
 plant's DOCUMENTED values (servo_emulator/plant.py's table: wn, zeta, inertia, viscous and
 Coulomb friction, encoder resolution), never the emulator's code.
@@ -22,9 +22,10 @@ import pytest
 from handarm.kinematics import models
 from handarm.protocol import messages as msg
 from handarm.servo_emulator import plant
+from handarm.servo_emulator.lockstep import LockstepClient
 
-if TYPE_CHECKING:  # conftest.py's fixtures' types
-    from conftest import EmulatorLauncher, LockstepClient
+if TYPE_CHECKING:  # conftest.py's fixture's type
+    from conftest import EmulatorLauncher
 
 Message = dict[str, Any]
 DT = 1e-3  # the servo period: one lockstep tick

@@ -8,6 +8,8 @@ The rules (docs/decisions.md, "Layering"):
 - handarm/runtime/ is used by everyone and uses nothing else of the project;
 - servo_emulator/ and supervisor/ are the two sides of the bus: neither imports the other,
   nor sim/ (the in-process simulations and their plots) or deploy/;
+- servo_emulator/lockstep.py, the emulator's client, speaks only the protocol: it imports no
+  other module of the project (the emulator's least of all);
 - sim/ runs the report's simulations in one process: no bus.
 """
 
@@ -29,7 +31,7 @@ PACKAGES = {"handarm": "handarm", "kinematics": "handarm.kinematics", "sim": "ha
 PROJECT = ("handarm.kinematics", "handarm.protocol", "handarm.servo_emulator",
            "handarm.supervisor", "handarm.sim", "handarm.deploy", "handarm.runtime",
            "handarm.config", "handarm.console", "handarm.cli")
-# folder (relative path) -> imports it must not make (a module or any module under it)
+# folder or file (relative path) -> imports it must not make (a module or any module under it)
 FORBIDDEN = {
     "kinematics": ("zenoh", "msgpack", "mcap", "matplotlib",
                    *(p for p in PROJECT if p != "handarm.kinematics")),
@@ -40,6 +42,7 @@ FORBIDDEN = {
     "supervisor": ("matplotlib", "handarm.servo_emulator", "handarm.sim", "handarm.deploy"),
     "sim": ("zenoh", "handarm.protocol", "handarm.servo_emulator", "handarm.supervisor",
             "handarm.deploy"),
+    "servo_emulator/lockstep.py": ("numba", *(p for p in PROJECT if p != "handarm.protocol")),
 }
 # (file, module) -> why the file may import it (or anything under it)
 EXCEPTIONS = {
@@ -83,7 +86,8 @@ def _under(module: str, package: str) -> bool:
 
 def breaches(source: str, rel: str) -> list[str]:
     """What the file `rel` imports that its folder's rule forbids."""
-    rules = [banned for folder, banned in FORBIDDEN.items() if rel.startswith(folder + "/")]
+    rules = [banned for where, banned in FORBIDDEN.items()
+             if rel == where or rel.startswith(where + "/")]
     out = []
     for module in sorted(imports_of(source, rel)):
         for banned in (b for rule in rules for b in rule):
@@ -114,6 +118,11 @@ def test_the_rule_reader_sees_a_breach() -> None:
         "kinematics/probe.py imports handarm.protocol.session (a handarm.protocol import)",
         "kinematics/probe.py imports zenoh (a zenoh import)"]
     assert breaches(source, "deploy/probe.py") == []
+    assert breaches("from .hardware import JOINTS\n", "servo_emulator/lockstep.py") == [
+        "servo_emulator/lockstep.py imports handarm.servo_emulator.hardware "
+        "(a handarm.servo_emulator import)",
+        "servo_emulator/lockstep.py imports handarm.servo_emulator.hardware.JOINTS "
+        "(a handarm.servo_emulator import)"]
 
 
 def loaded_by(argv: list[str]) -> set[str]:
