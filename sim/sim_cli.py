@@ -11,7 +11,6 @@ from pathlib import Path
 from handarm import config
 from handarm.console import ProgressLine, table
 
-from .experiment import run_scenario
 from .scenarios import SCENARIOS
 
 
@@ -35,6 +34,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def cmd_sim(args: argparse.Namespace) -> int:
     cfg = config.load(args.config, args.overrides)
+    # imported once the configuration is valid: a bad --set or --config is answered before
+    # matplotlib loads (0.3 s, not 1 s)
+    from .experiment import run_scenario
+
     out = args.out or default_out(args.scenario)
     progress = ProgressLine()
     metrics = run_scenario(args.scenario, cfg, out, progress.update)

@@ -563,12 +563,13 @@ def test_decode_speed() -> None:
 
 # --------------------------------------------------------------------------------- fuzzing
 # Every generated input goes to the decoder of EVERY schema (a message on the wrong key is a
-# real case too), so each hypothesis example is 13 decoder cases.
+# real case too), with and without `joints`: each hypothesis example is 36 decoder cases.
 
 SETTINGS = dict(derandomize=True, deadline=None, database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
                                        HealthCheck.filter_too_much])
-# hypothesis examples per schema: 13 x (500 + 100 + 200) = 10,400 in all
+# hypothesis examples: 500 byte strings, then per schema 100 msgpack objects and 200 mutated
+# messages: 500 + 18 x 300 = 5,900 in all
 BYTES_EXAMPLES, MSGPACK_EXAMPLES, MUTATION_EXAMPLES = 500, 100, 200
 
 ints = st.integers(min_value=-(2**63), max_value=2**64 - 1)
@@ -618,8 +619,9 @@ big_bytes = st.tuples(st.binary(min_size=1, max_size=64), st.integers(64, 300)).
     lambda t: t[0] * t[1])  # up to 19 kB: beyond every max_bytes, cheap to draw
 
 
-@pytest.mark.parametrize("schema", m.ALL, ids=SCHEMA_IDS)
-def test_fuzz_arbitrary_bytes(schema: Schema) -> None:
+def test_fuzz_arbitrary_bytes() -> None:
+    """One test for every schema: arbitrary bytes do not depend on the schema, and with
+    derandomize a test per schema (the same source) would draw the same 500 inputs again."""
     examples = 0
 
     @settings(max_examples=BYTES_EXAMPLES, **SETTINGS)
@@ -627,7 +629,6 @@ def test_fuzz_arbitrary_bytes(schema: Schema) -> None:
     def run(payload: bytes) -> None:
         nonlocal examples
         examples += 1
-        check_decode(schema, payload, joints_of(schema))
         check_every_decoder(payload)
 
     run()
@@ -755,8 +756,7 @@ def test_fuzz_mutated_messages(schema: Schema) -> None:
 
 
 def test_fuzz_case_count() -> None:
-    """The fuzz tests above run more than 10,000 hypothesis examples in all, each of them
-    through its schema's decoder and then through all 13 decoders (270,000 decodes)."""
-    per_schema = BYTES_EXAMPLES + MSGPACK_EXAMPLES + MUTATION_EXAMPLES
-    assert len(m.ALL) * per_schema >= 10_000
+    """The fuzz tests above run 5,900 hypothesis examples, each of them through all
+    36 decoder cases (212,400 decodes)."""
+    assert BYTES_EXAMPLES + len(m.ALL) * (MSGPACK_EXAMPLES + MUTATION_EXAMPLES) >= 5_900
     assert HEADER[0].name == "v"

@@ -19,6 +19,7 @@ import ast
 import subprocess
 import sys
 from collections import Counter
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -125,18 +126,6 @@ def test_the_rule_reader_sees_a_breach() -> None:
         "(a handarm.servo_emulator import)"]
 
 
-def loaded_by(argv: list[str]) -> set[str]:
-    """The modules `python -X importtime -m handarm.cli ARGV --help` imports (its stderr)."""
-    proc = subprocess.run([sys.executable, "-X", "importtime", "-m", "handarm.cli", *argv,
-                           "--help"], capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    # the command's own parser answered: its module was imported, options and all
-    assert proc.stdout.startswith(f"usage: handarm {' '.join(argv[:1])}"), proc.stdout[:200]
-    assert "--" in proc.stdout
-    return {line.rsplit("|", 1)[1].strip() for line in proc.stderr.splitlines()
-            if line.startswith("import time:") and "|" in line}
-
-
 # a process's command line -> the modules it must not load (nor any under them)
 PROCESSES = {
     ("board", "kinematics"): ("matplotlib", "handarm.sim"),
@@ -150,8 +139,52 @@ PROCESSES = {
 }
 
 
+@dataclass(frozen=True)
+class Run:
+    """A finished `python -X importtime -m handarm.cli ARGV --help`."""
+
+    argv: tuple[str, ...]
+    returncode: int
+    stdout: str
+    stderr: str
+
+
+@pytest.fixture(scope="module")
+def help_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[tuple[str, ...], Run]:
+    """Each command line of PROCESSES, run with -X importtime. They are independent
+    interpreters: all start at once, so that the machine's cores run them side by side."""
+    out = tmp_path_factory.mktemp("importtime")
+    started = []
+    for i, argv in enumerate(PROCESSES):
+        stdout, stderr = out / f"{i}.out", out / f"{i}.err"
+        with stdout.open("wb") as o, stderr.open("wb") as e:
+            started.append((argv, stdout, stderr, subprocess.Popen(
+                [sys.executable, "-X", "importtime", "-m", "handarm.cli", *argv, "--help"],
+                stdin=subprocess.DEVNULL, stdout=o, stderr=e)))
+    runs = {}
+    for argv, stdout, stderr, proc in started:
+        try:
+            code = proc.wait(120)
+        except subprocess.TimeoutExpired:  # a hang: killed, and its test fails with the log
+            proc.kill()
+            code = proc.wait()
+        runs[argv] = Run(argv, code, stdout.read_text(), stderr.read_text())
+    return runs
+
+
+def loaded_by(run: Run) -> set[str]:
+    """The modules the run imported (its stderr)."""
+    assert run.returncode == 0, run.stderr[-2000:]
+    # the command's own parser answered: its module was imported, options and all
+    assert run.stdout.startswith(f"usage: handarm {' '.join(run.argv[:1])}"), run.stdout[:200]
+    assert "--" in run.stdout
+    return {line.rsplit("|", 1)[1].strip() for line in run.stderr.splitlines()
+            if line.startswith("import time:") and "|" in line}
+
+
 @pytest.mark.parametrize("argv", list(PROCESSES), ids=" ".join)
-def test_a_process_loads_only_its_layers(argv: tuple[str, ...]) -> None:
-    loaded = loaded_by(list(argv))
+def test_a_process_loads_only_its_layers(argv: tuple[str, ...],
+                                         help_runs: dict[tuple[str, ...], Run]) -> None:
+    loaded = loaded_by(help_runs[argv])
     wrong = sorted(m for m in loaded for banned in PROCESSES[argv] if _under(m, banned))
     assert not wrong, wrong
