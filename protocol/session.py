@@ -367,12 +367,11 @@ class Bus:
 # Command line
 
 
-def add_session_arguments(parser: argparse.ArgumentParser, *, default_mode: str = "client"
-                          ) -> None:
+def add_session_arguments(parser: argparse.ArgumentParser) -> None:
     """--mode, --connect ENDPOINT (repeatable), --listen ENDPOINT (repeatable)."""
     g = parser.add_argument_group("zenoh session")
-    g.add_argument("--mode", "-m", choices=MODES, default=default_mode,
-                   help=f"zenoh session mode (default: {default_mode})")
+    g.add_argument("--mode", "-m", choices=MODES,
+                   help="zenoh session mode (default: client; with --listen: peer)")
     g.add_argument("--connect", "-e", metavar="ENDPOINT", action="append", default=None,
                    help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable; "
                    f"default for a client: {DEFAULT_ROUTER})")
@@ -412,21 +411,35 @@ def peer_arguments(socket: Path, links: Sequence[Path]) -> list[str]:
             *[a for link in links for a in ("--connect", f"unixsock-stream/{link}")]]
 
 
+def session_mode(args: argparse.Namespace) -> str:
+    """The zenoh mode of add_session_arguments' options: --mode, else peer with --listen, else
+    client. A client listens nowhere (zenoh ignores its listen endpoints), so a --listen alone
+    implies the mode that listens as a member of the bus, as in zenoh's own examples
+    (`z_sub -l ENDPOINT` is a peer); with --mode client it is an error naming the fix."""
+    if args.mode is None:
+        return "peer" if args.listen else "client"
+    if args.mode == "client" and args.listen:
+        raise ValueError("--listen with --mode client: a client listens nowhere; drop --mode "
+                         "client (--listen alone makes a peer) or drop --listen")
+    return str(args.mode)
+
+
 def config_from_args(args: argparse.Namespace, role: str | None = None, **kwargs: Any
                      ) -> zenoh.Config:
     """make_config from add_session_arguments' options (kwargs: make_config's others); with
-    --users, logged in as `role`; `--mode peer`: peer_options."""
+    --users, logged in as `role`; a peer (session_mode): peer_options."""
+    mode = session_mode(args)
     connect = args.connect
     if connect is None:
-        connect = [DEFAULT_ROUTER] if args.mode == "client" else []
+        connect = [DEFAULT_ROUTER] if mode == "client" else []
     if args.users is not None:
         if role is None:
             raise ValueError("--users: this command has no role to log in as")
         kwargs.update(user=role, password=credentials.password(args.users, role))
-    if args.mode == "peer":  # the caller's own options win
+    if mode == "peer":  # the caller's own options win
         peer = peer_options(args.listen, args.users)
         kwargs = {**peer, **kwargs, "extra": {**peer["extra"], **kwargs.get("extra", {})}}
     if args.tls_ca is not None:
         kwargs["extra"] = {**kwargs.get("extra", {}), **tls_options(root_ca=args.tls_ca)}
     kwargs.setdefault("observer", observer_role(role))
-    return make_config(args.mode, connect, args.listen or [], **kwargs)
+    return make_config(mode, connect, args.listen or [], **kwargs)

@@ -28,7 +28,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def cmd_emulator(args: argparse.Namespace) -> int:
     cfg = config.load(args.config, args.overrides)
+    zconfig = session.config_from_args(args, "emulator")  # its errors before the logs start
     logger = log.setup("emulator", args.log_level)
     stop = StopFlag().install()
-    return process.run(cfg, session.config_from_args(args, "emulator"),
-                       args.clock == "lockstep", stop, logger)
+    return process.run(cfg, zconfig, args.clock == "lockstep", stop, logger)

@@ -31,6 +31,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def cmd_board(args: argparse.Namespace) -> int:
     cfg = config.load(args.config, args.overrides)
+    zconfig = session.config_from_args(args, args.name)  # its errors before the logs start
     logger = log.setup(args.name, args.log_level)
     stop = StopFlag().install()
-    return BOARDS[args.name](cfg, session.config_from_args(args, args.name), stop, logger)
+    return BOARDS[args.name](cfg, zconfig, stop, logger)

@@ -312,9 +312,9 @@ def cmd_relay(args: argparse.Namespace) -> int:
             raise FileNotFoundError(f"--out {args.out}: no directory {args.out.parent}")
     elif args.out is not None:
         raise ValueError(f"--out is for the hardware relay only, not {args.role}")
+    zconfig = session.config_from_args(args)  # its errors before the logs start
     logger = log.setup(f"relay.{args.role}", args.log_level)
     stop = StopFlag().install()
-    zconfig = session.config_from_args(args)
     role = MIRRORS[args.role]
     # the relays beat heartbeats too, on the baseline's deployment
     cfg = config.load(None, [f"bus.deployment={DEPLOYMENT}",

@@ -374,7 +374,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 def cmd_record(args: argparse.Namespace) -> int:
     cfg = config.load(args.config, args.overrides)
     out = check_out(args.out)
+    zconfig = session.config_from_args(args, ROLE)  # its errors before the logs start
     logger = log.setup(ROLE, args.log_level)
     stop = StopFlag().install()
-    return run(cfg.bus.deployment, session.config_from_args(args, ROLE), out, stop, logger,
+    return run(cfg.bus.deployment, zconfig, out, stop, logger,
                capture_priority(cfg.realtime.priority))

@@ -7,16 +7,19 @@ import json
 import threading
 import time
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 import zenoh
 
+from handarm.deploy.system.processes import Process
 from handarm.protocol import codec, keys
 from handarm.protocol import messages as m
 from handarm.protocol import session as zs
-from handarm.runtime.net import free_port
+from handarm.runtime.net import free_port, wait_listening
+from handarm.servo_emulator.lockstep import START_TIMEOUT_S, LockstepClient, client_config
 
 DEPLOYMENT = "bustest"
 STATE = keys.CTRL_STATE
@@ -247,3 +250,28 @@ def test_session_arguments() -> None:
     assert cfg_json(cfg, "timestamping/enabled") is True
     with pytest.raises(SystemExit):
         parser.parse_args(["--mode", "server"])
+
+
+def test_an_emulator_given_listen_alone_is_a_peer_a_client_reaches(tmp_path: Path) -> None:
+    """`handarm emulator --listen E` (no --mode, no router): a peer listening on E; a client
+    session connected to E alone sees its token and drives it in lockstep."""
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    deployment = f"listen{port}"
+    emulator = Process(["emulator", "--listen", endpoint, "--clock", "lockstep",
+                        "--set", f"bus.deployment={deployment}"], tmp_path / "emulator.log")
+    try:
+        try:
+            wait_listening(port, START_TIMEOUT_S)
+        except RuntimeError as e:
+            raise AssertionError(f"{e}\n{emulator.log_tail()}") from None
+        with zs.open_session(client_config(endpoint)) as client:
+            bus = LockstepClient(client, deployment, emulator)
+            bus.wait_emulator()  # its liveliness token, then its answer to Tick{1}
+            states = bus.tick(3)
+        assert sorted(states) == sorted(m.CONTROLLERS) and bus.ticks == 4
+        assert all(s["tick"] == 4 for s in states.values())
+        assert not bus.decode_errors
+    finally:
+        code = emulator.stop()
+    assert code == 0, emulator.log_tail()

@@ -3,11 +3,16 @@
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
-from handarm.cli import main
+from handarm.cli import main, parser
+from handarm.protocol import session
+from handarm.runtime.net import free_port
 
 
 def _error(capsys: pytest.CaptureFixture[str], argv: list[str]) -> str:
@@ -26,3 +31,52 @@ def test_a_setpoint_period_longer_than_the_kinematics_period_is_refused(
                               "emulator.watchdog_s=0.2", "--out", str(tmp_path / "run")])
         assert "longer than the kinematics period 0.004 s" in err
         assert not (tmp_path / "run").exists()
+
+
+# ------------------------------------------------------------------ --listen and the zenoh mode
+
+
+def test_listen_with_mode_client_is_refused_by_the_process() -> None:
+    """The real command line: a client listens nowhere, so --mode client --listen cannot work."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    proc = subprocess.run([sys.executable, "-m", "handarm.cli", "emulator", "--mode", "client",
+                           "--listen", endpoint], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr == ("handarm: error: --listen with --mode client: a client listens "
+                           "nowhere; drop --mode client (--listen alone makes a peer) or drop "
+                           "--listen\n")
+
+
+@pytest.mark.parametrize("argv", [["emulator"], ["board", "servo_comm"],
+                                  ["record", "--out", "x.mcap"], ["relay", "servo_comm"]],
+                         ids=" ".join)
+def test_every_session_command_refuses_listen_with_mode_client(
+        argv: list[str], capsys: pytest.CaptureFixture[str], tmp_path: Path,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    assert "a client listens nowhere" in _error(
+        capsys, [*argv, "-m", "client", "-l", f"tcp/127.0.0.1:{free_port()}"])
+
+
+def test_listen_alone_makes_a_peer_that_listens_there() -> None:
+    """`handarm emulator --listen E` opens a peer listening on E: a client session that
+    connects to E reaches it (a liveliness token of the peer's is seen)."""
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    args = parser(["emulator"]).parse_args(["emulator", "--listen", endpoint])
+    assert session.session_mode(args) == "peer"
+    config = session.config_from_args(args, "emulator")
+    assert json.loads(config.get_json("mode")) == "peer"
+    assert json.loads(config.get_json("listen/endpoints")) == [endpoint]
+    with session.open_session(config) as peer, session.open_session(
+            session.make_config("client", [endpoint])) as client:
+        token = peer.liveliness().declare_token("handarm/cli-test/peer")
+        try:
+            assert session.wait_token(client, "handarm/cli-test/peer", 10.0)
+        finally:
+            token.undeclare()
+    assert session.session_mode(parser(["emulator"]).parse_args(["emulator"])) == "client"
+
+
+def test_a_peer_without_listen_names_the_fix(capsys: pytest.CaptureFixture[str]) -> None:
+    assert "a peer needs --listen ENDPOINT" in _error(capsys, ["emulator", "--mode", "peer"])
