@@ -13,6 +13,7 @@ import argparse
 import importlib
 import sys
 from collections.abc import Sequence
+from typing import Any
 
 # command -> (module, one-line help for `handarm --help`)
 COMMANDS = {
@@ -54,9 +55,36 @@ BENCHES = {
 }
 
 
+class HelpFormatter(argparse.HelpFormatter):
+    """Names each option's default in its help: " (default: X)" is added unless the help
+    already spells it with %(default)s, or the default says nothing (None, False, empty)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help
+        default = action.default
+        if (text is None or "%(default" in text or default is None or default is False
+                or default is argparse.SUPPRESS or default in ("", [], ())
+                or not (action.option_strings or action.nargs in ("?", "*"))):
+            return text
+        return f"{text} (default: %(default)s)"
+
+
+class RawDescriptionHelpFormatter(argparse.RawDescriptionHelpFormatter, HelpFormatter):
+    """HelpFormatter for a command whose description and epilog are laid out by hand."""
+
+
+class Parser(argparse.ArgumentParser):
+    """The parser of every command and subcommand (add_subparsers makes parsers of the class
+    of their parent): HelpFormatter unless a command asks for another."""
+
+    def __init__(self, *args: Any, formatter_class: type[argparse.HelpFormatter] = HelpFormatter,
+                 **kwargs: Any) -> None:
+        super().__init__(*args, formatter_class=formatter_class, **kwargs)
+
+
 def parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
     """The parser for `argv`: the full one of the command it names, a stub for the others."""
-    root = argparse.ArgumentParser(
+    root = Parser(
         prog="handarm",
         description="The MIT AI Lab hand-arm report (Puma 560 + Salisbury hand) as software.")
     sub = root.add_subparsers(dest="command", required=True, metavar="COMMAND")

@@ -21,8 +21,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_config_options(p)
     session.add_session_arguments(p)
     p.add_argument("--clock", choices=("real", "lockstep"), default="real",
-                   help="real time (default), or one tick per clock/tick message")
-    p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING"))
+                   help="real: ticks on the real-time clock; lockstep: one tick per "
+                   "clock/tick message, as servo_emulator/lockstep.py sends them")
+    p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING"),
+                   help="the least severe log record written")
     p.set_defaults(func=cmd_emulator)
 
 

@@ -25,7 +25,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("name", choices=list(BOARDS), help="which board")
     add_config_options(p)
     session.add_session_arguments(p)
-    p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING"))
+    p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING"),
+                   help="the least severe log record written")
     p.set_defaults(func=cmd_board)
 
 

@@ -165,7 +165,7 @@ def register_bench(sub: argparse._SubParsersAction) -> None:
                        "watchdog trip time, CPU")
     p.add_argument("--duration", type=float, default=60.0, help="seconds of real time")
     p.add_argument("--trials", type=int, default=20, help="watchdog trips to time")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=cmd_bench)
 
 

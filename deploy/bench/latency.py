@@ -38,10 +38,11 @@ def register_bench(sub: argparse._SubParsersAction) -> None:
                        "against a pure relay over the same hops (the baseline)",
                        description=__doc__.split("\n\n")[0])
     p.add_argument("--duration", type=float, default=60.0, metavar="S",
-                   help="seconds of the system, then as many of the baseline (default 60)")
+                   help="seconds of the system, then as many of the baseline")
     p.add_argument("--rate", type=float, metavar="HZ",
-                   help="kinematics rate (default: supervisor.kinematics.rate_hz, 1000); "
-                   "must divide the servo rate")
+                   help="kinematics rate (default: supervisor.kinematics.rate_hz, "
+                   f"{relay.DEFAULTS.supervisor.kinematics.rate_hz:g}); must divide the servo "
+                   "rate")
     p.add_argument("--out", type=Path, metavar="DIR",
                    help="output directory (default: runs/bench-latency-TIME)")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")

@@ -53,8 +53,7 @@ def register_bench(sub: argparse._SubParsersAction) -> None:
                        "recorder) is stopped, against a run where nobody stops",
                        description=__doc__.split("\n\n")[0])
     p.add_argument("--duration", type=float, default=10.0, metavar="S",
-                   help="seconds the recorder stays stopped; the baseline runs as long "
-                   "(default 10)")
+                   help="seconds the recorder stays stopped; the baseline runs as long")
     p.add_argument("--out", type=Path, metavar="DIR",
                    help="output directory (default: runs/bench-observer-TIME)")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")

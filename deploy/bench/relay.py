@@ -281,16 +281,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("role", choices=list(MIRRORS), help="which relay")
     session.add_session_arguments(p)
     p.add_argument("--rate", type=float, default=DEFAULTS.supervisor.kinematics.rate_hz,
-                   metavar="HZ", help="kinematics rate (must divide the servo rate; default "
+                   metavar="HZ", help="kinematics rate (must divide the servo rate; default: "
                    "%(default)g)")
     p.add_argument("--tick-s", type=float, default=DEFAULTS.emulator.tick_s, metavar="S",
-                   help="servo tick (default %(default)g)")
+                   help="servo tick (default: %(default)g)")
     p.add_argument("--out", type=Path, metavar="FILE",
                    help="hardware only: the samples (.npz), written on exit")
     p.add_argument("--realtime", type=int, default=DEFAULTS.realtime.priority,
                    metavar="PRIORITY", help="SCHED_FIFO priority once up, as the process it "
-                   "mirrors (0: normal scheduling; default %(default)d)")
-    p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING"))
+                   "mirrors (0: normal scheduling; default: %(default)d)")
+    p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING"),
+                   help="the least severe log record written")
     p.set_defaults(func=cmd_relay)
 
 

@@ -21,6 +21,7 @@ import argparse
 import os
 from pathlib import Path
 
+from handarm.cli import RawDescriptionHelpFormatter
 from handarm.deploy.ops.ctl import RUNS, add_target_arguments, find_system
 from handarm.deploy.ops.operator import client_config
 from handarm.protocol import keys, session
@@ -41,7 +42,7 @@ PROCESSES = ("emulator", "servo_comm", "force_acq", "kinematics", "recorder")
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("inject", help="inject one fault into a running system",
                        description=__doc__.split("\n\n")[0],
-                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       formatter_class=RawDescriptionHelpFormatter,
                        epilog=__doc__.split("\n\n", 1)[1])
     add_target_arguments(p, "injector")
     cmd = p.add_subparsers(dest="fault", required=True, metavar="FAULT")
@@ -56,19 +57,27 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="one controller's key of a per-controller stream")
     s = cmd.add_parser("sensor", help="a force sensor fault")
     s.add_argument("action", choices=SENSOR_ACTIONS)
-    s.add_argument("--sensor", default="all", choices=SENSORS)
+    s.add_argument("--sensor", default="all", choices=SENSORS, help="which sensor")
     c = cmd.add_parser("controller", help="a controller fault")
     c.add_argument("controller", choices=msg.CONTROLLERS)
     c.add_argument("action", choices=CONTROLLER_ACTIONS)
     for q in (m, s, c):
-        q.add_argument("--probability", type=float, default=1.0, metavar="P")
-        q.add_argument("--count", type=int, default=0, metavar="N")
-        q.add_argument("--duration", type=float, default=0.0, metavar="S")
-        q.add_argument("--seed", type=int, default=0)
-    m.add_argument("--delay-ms", type=float, default=0.0)
-    m.add_argument("--jitter-ms", type=float, default=0.0)
+        q.add_argument("--probability", type=float, default=1.0, metavar="P",
+                       help="the chance that each message or tick is affected, in (0, 1]")
+        q.add_argument("--count", type=int, default=0, metavar="N",
+                       help="messages or ticks affected, then the fault ends (0: no limit)")
+        q.add_argument("--duration", type=float, default=0.0, metavar="S",
+                       help="seconds, then the fault ends (0: until cleared)")
+        q.add_argument("--seed", type=int, default=0,
+                       help="the seed of the fault's random draws (probability, jitter)")
+    m.add_argument("--delay-ms", type=float, default=0.0, help="delay: how long each message "
+                   "is held")
+    m.add_argument("--jitter-ms", type=float, default=0.0, help="delay: each message's delay "
+                   "varies by up to +- this, at random")
     for q in (s, c):
-        q.add_argument("--magnitude", type=float, default=0.0)
+        q.add_argument("--magnitude", type=float, default=0.0,
+                       help="spike: N; bias_drift: N/s; noise: the factor on the sensor "
+                       "noise (> 1); encoder_glitch: rad")
     cl = cmd.add_parser("clear", help="end every fault (of one process)")
     cl.add_argument("role", nargs="?", choices=keys.HARDWARE_ROLES)
     p.set_defaults(func=cmd_inject)

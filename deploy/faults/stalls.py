@@ -245,20 +245,21 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("stalls", help="how long each CPU goes without running (a probe per "
                        "CPU: host vs guest stalls)", description=__doc__.split("\n\n")[0])
     p.add_argument("--duration", type=float, metavar="S",
-                   help=f"how long (default {DURATION_S:g} s; with --cpu: until SIGTERM)")
+                   help=f"how long (default: {DURATION_S:g} s; with --cpu: until SIGTERM)")
     p.add_argument("--period-ms", type=float, default=PERIOD_MS, metavar="MS",
-                   help="the probes' wake period (default %(default)g)")
+                   help="the probes' wake period (default: %(default)g)")
     p.add_argument("--threshold-ms", type=float, default=THRESHOLD_MS, metavar="MS",
-                   help="a wake later than this is a stall (default %(default)g)")
+                   help="a wake later than this is a stall (default: %(default)g)")
     p.add_argument("--priority", type=int, default=realtime.PRIORITY_MAX, metavar="P",
-                   help="the probes' SCHED_FIFO priority (0: normal scheduling; default "
+                   help="the probes' SCHED_FIFO priority (0: normal scheduling; default: "
                    "%(default)d)")
     p.add_argument("--out", type=Path, metavar="DIR",
                    help="output directory (default: runs/stalls-TIME)")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
     p.add_argument("--cpu", type=int, metavar="N", help="run one CPU's probe in this process "
                    "(what the command starts, one per CPU)")
-    p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING"))
+    p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING"),
+                   help="the least severe log record written")
     p.set_defaults(func=cmd_stalls)
 
 

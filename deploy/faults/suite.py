@@ -608,7 +608,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--soak", type=float, metavar="S", help="run only the no-fault scenario, "
                    "this long")
     p.add_argument("--cycles", type=int, default=20, metavar="N",
-                   help="kill/restart cycles of the restart-cycles scenario (default 20)")
+                   help="kill/restart cycles of the restart-cycles scenario")
     p.add_argument("--judge", type=Path, metavar="DIR", help="judge a finished run again "
                    "(its recording and marks.json); runs nothing")
     p.add_argument("--partition", action="store_true",

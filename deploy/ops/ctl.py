@@ -46,7 +46,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     cmd = p.add_subparsers(dest="ctl", required=True, metavar="COMMAND")
     cmd.add_parser("status", help="system mode, controllers, processes, task")
     e = cmd.add_parser("estop", help="safe hold now")
-    e.add_argument("reason", nargs="?", default="operator")
+    e.add_argument("reason", nargs="?", default="operator",
+                   help="why, sent with the command")
     cmd.add_parser("reset", help="leave safe hold, once its cause is gone")
     t = cmd.add_parser("task", help="a new task (TOML file)")
     t.add_argument("file", type=Path)
@@ -71,7 +72,7 @@ def add_target_arguments(p: argparse.ArgumentParser, role: str) -> None:
     p.add_argument("--tls-ca", type=Path, metavar="FILE",
                    help="TLS links: the CA certificate to trust (default: the run's)")
     p.add_argument("--timeout", type=float, default=5.0, metavar="S",
-                   help="how long to wait for an answer (default 5 s)")
+                   help="how long to wait for an answer (default: %(default)g s)")
 
 
 @dataclass(frozen=True)

@@ -290,7 +290,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                        "recorder) through one scenario",
                        description=__doc__.split("\n\n")[0])
     p.add_argument("--scenario", default="puma-finger-line",
-                   choices=list(launch_scenarios.SCENARIOS))
+                   choices=list(launch_scenarios.SCENARIOS), help="what the system does")
     p.add_argument("--duration", type=float, metavar="S",
                    help="run the task this long (default: the scenario's own length; hold: "
                    "until Ctrl-C)")
@@ -302,7 +302,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="secure the bus: usrpwd logins (one user per role) and the key "
                    "table's access control, default deny")
     p.add_argument("--users", type=Path, metavar="FILE", default=credentials.DEFAULT,
-                   help=f"the credentials file of --secure (default {credentials.DEFAULT}; "
+                   help="the credentials file of --secure (default: %(default)s; "
                    "created with random passwords, mode 0600, if missing)")
     p.add_argument("--faults", action="store_true",
                    help="enable fault injection (`handarm inject`): every process accepts "

@@ -29,10 +29,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "(deploy/README.md): never forward between them")
     p.add_argument("--realtime", type=int, default=0, metavar="PRIORITY",
                    help="SCHED_FIFO priority of every thread once listening (handarm/"
-                   "runtime/realtime.py; default 0: normal scheduling)")
+                   "runtime/realtime.py; 0: normal scheduling; default: %(default)d)")
     p.add_argument("--realtime-required", action="store_true",
                    help="a refused --realtime is an error (default: a warning)")
-    p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING"))
+    p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING"),
+                   help="the least severe log record written")
     p.set_defaults(func=cmd_router)
 
 

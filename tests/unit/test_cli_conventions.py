@@ -1,18 +1,69 @@
-"""The command line's conventions: an option combination that cannot work is a one-line error
-(`handarm: error: ...`, exit 2) naming the fix, found before anything starts."""
+"""The command line's conventions: `--help` of every command names each default, and an option
+combination that cannot work is a one-line error (`handarm: error: ...`, exit 2) naming the
+fix, found before anything starts."""
 
 from __future__ import annotations
 
+import argparse
 import json
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
-from handarm.cli import main, parser
+from handarm.cli import BENCHES, COMMANDS, main, parser
 from handarm.protocol import session
 from handarm.runtime.net import free_port
+
+FULL = [[name] for name in COMMANDS] + [["bench", name] for name in BENCHES]
+
+
+Parsers = Iterator[tuple[str, argparse.ArgumentParser]]
+
+
+def _parsers(p: argparse.ArgumentParser, where: str = "handarm") -> Parsers:
+    """The parser and those of its subcommands, at any depth, each with its command line."""
+    yield where, p
+    for action in p._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield from _parsers(sub, f"{where} {name}")
+
+
+def _says_something(default: object) -> bool:
+    return not (default is None or default is False or default is argparse.SUPPRESS
+                or default in ("", [], ()))
+
+
+def _spellings(default: object) -> tuple[str, ...]:
+    return (str(default), f"{default:g}") if isinstance(default, float) else (str(default),)
+
+
+@pytest.mark.parametrize("argv", FULL, ids=" ".join)
+def test_help_names_every_default(argv: list[str]) -> None:
+    """Each option (and optional positional) whose default is not None, False or empty says
+    "default: VALUE" in the help `--help` prints."""
+    for where, p in _parsers(parser(argv)):
+        printed = "".join(p.format_help().split())
+        for a in p._actions:
+            if isinstance(a, argparse._HelpAction | argparse._SubParsersAction) or not (
+                    a.option_strings or a.nargs in ("?", "*")) or not _says_something(a.default):
+                continue
+            name = "/".join(a.option_strings) or a.dest
+            assert a.help, f"{where} {name}: no help, so its default {a.default!r} is not shown"
+            text = p._get_formatter()._expand_help(a)
+            assert any(f"default: {s}" in text for s in _spellings(a.default)), \
+                f"{where} {name}: its help does not name its default {a.default!r}: {text!r}"
+            assert "".join(text.split()) in printed, (where, name)
+
+
+def test_the_walk_reaches_every_subcommand() -> None:
+    assert {w for w, _ in _parsers(parser(["ctl"]))} >= {
+        "handarm", "handarm ctl", "handarm ctl status", "handarm ctl estop", "handarm bench"}
+    assert "handarm inject message" in {w for w, _ in _parsers(parser(["inject"]))}
+    assert "handarm bench solver" in {w for w, _ in _parsers(parser(["bench", "solver"]))}
 
 
 def _error(capsys: pytest.CaptureFixture[str], argv: list[str]) -> str:
@@ -20,17 +71,6 @@ def _error(capsys: pytest.CaptureFixture[str], argv: list[str]) -> str:
     err = capsys.readouterr().err
     assert err.startswith("handarm: error: ") and err.count("\n") == 1, err
     return err
-
-
-def test_a_setpoint_period_longer_than_the_kinematics_period_is_refused(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    """The controllers' states pace the kinematics board: a 28 ms set-point period at the
-    250 Hz kinematics rate is an error before anything starts; 4 ms is what the launch sets."""
-    for command in (["launch"], ["faults", "--soak", "1"]):
-        err = _error(capsys, [*command, "--set", "emulator.setpoint_period_s=0.028", "--set",
-                              "emulator.watchdog_s=0.2", "--out", str(tmp_path / "run")])
-        assert "longer than the kinematics period 0.004 s" in err
-        assert not (tmp_path / "run").exists()
 
 
 # ------------------------------------------------------------------ --listen and the zenoh mode
@@ -80,3 +120,17 @@ def test_listen_alone_makes_a_peer_that_listens_there() -> None:
 
 def test_a_peer_without_listen_names_the_fix(capsys: pytest.CaptureFixture[str]) -> None:
     assert "a peer needs --listen ENDPOINT" in _error(capsys, ["emulator", "--mode", "peer"])
+
+
+# ------------------------------------------------------------------ other commands
+
+
+def test_a_setpoint_period_longer_than_the_kinematics_period_is_refused(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The controllers' states pace the kinematics board: a 28 ms set-point period at the
+    250 Hz kinematics rate is an error before anything starts; 4 ms is what the launch sets."""
+    for command in (["launch"], ["faults", "--soak", "1"]):
+        err = _error(capsys, [*command, "--set", "emulator.setpoint_period_s=0.028", "--set",
+                              "emulator.watchdog_s=0.2", "--out", str(tmp_path / "run")])
+        assert "longer than the kinematics period 0.004 s" in err
+        assert not (tmp_path / "run").exists()
