@@ -37,6 +37,7 @@ from handarm.protocol.fault_spec import (
 from .injector import SIGNALS, InjectError, Injector, request_restart, signal_process
 
 PROCESSES = ("emulator", "servo_comm", "force_acq", "kinematics", "recorder")
+MAGNITUDE_ACTIONS = ("spike", "bias_drift", "noise", "encoder_glitch")  # what --magnitude sets
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -84,7 +85,14 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def spec_of(args: argparse.Namespace) -> FaultSpec:
-    """The FaultSpec of a message, sensor or controller fault (FaultSpecError if wrong)."""
+    """The FaultSpec of a message, sensor or controller fault (FaultSpecError if wrong; a
+    ValueError for an option the action does not take)."""
+    if args.fault == "message" and args.action != "delay" and (args.delay_ms or args.jitter_ms):
+        raise ValueError(f"--delay-ms/--jitter-ms are the delay action's: drop them, or inject "
+                         f"delay rather than {args.action}")
+    if args.fault != "message" and args.magnitude and args.action not in MAGNITUDE_ACTIONS:
+        raise ValueError(f"--magnitude: {args.action} takes none (it is for "
+                         f"{', '.join(MAGNITUDE_ACTIONS)}): drop it")
     common = {"probability": args.probability, "count": args.count,
               "duration_s": args.duration, "seed": args.seed}
     if args.fault == "message":

@@ -625,8 +625,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_faults)
 
 
+def _run_options(args: argparse.Namespace) -> list[str]:
+    """The options given that only a run takes (the ones `--judge` cannot take)."""
+    return [flag for flag, given in (
+        ("--only", args.only is not None), ("--soak", args.soak is not None),
+        ("--partition", args.partition), ("--no-probes", args.no_probes),
+        ("--insecure", args.insecure), ("--out", args.out is not None),
+        ("--config", args.config is not None), ("--set", bool(args.overrides))) if given]
+
+
 def cmd_faults(args: argparse.Namespace) -> int:
     if args.judge is not None:
+        if given := _run_options(args):
+            raise ValueError(f"--judge reads a finished run and runs nothing: drop "
+                             f"{', '.join(given)}")
         results = judge_run(args.judge)
         print(json.dumps({"scenarios": [asdict(r) for r in results]}, indent=2) if args.json
               else _text(results, args.judge))
@@ -668,6 +680,9 @@ def _text(results: list[Result], out: Path) -> str:
 
 def _names(args: argparse.Namespace) -> list[str]:
     if args.soak is not None:
+        if args.only is not None:
+            raise ValueError("--soak runs the no-fault scenario alone: drop --only (or "
+                             "--soak)")
         return ["no-fault"]
     if not args.only:
         return [n for n in SCENARIOS if not (args.insecure and n == "rogue-sessions")
@@ -677,6 +692,8 @@ def _names(args: argparse.Namespace) -> list[str]:
     if unknown:
         raise ValueError(f"--only: unknown scenario(s) {', '.join(unknown)}; known: "
                          f"{', '.join(SCENARIOS)}")
+    if args.insecure and "rogue-sessions" in names:
+        raise ValueError("--only rogue-sessions needs the secured bus: drop --insecure")
     return names
 
 

@@ -301,8 +301,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--secure", action="store_true",
                    help="secure the bus: usrpwd logins (one user per role) and the key "
                    "table's access control, default deny")
-    p.add_argument("--users", type=Path, metavar="FILE", default=credentials.DEFAULT,
-                   help="the credentials file of --secure (default: %(default)s; "
+    p.add_argument("--users", type=Path, metavar="FILE",
+                   help=f"the credentials file of --secure (default: {credentials.DEFAULT}; "
                    "created with random passwords, mode 0600, if missing)")
     p.add_argument("--faults", action="store_true",
                    help="enable fault injection (`handarm inject`): every process accepts "
@@ -318,10 +318,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 def cmd_launch(args: argparse.Namespace) -> int:
     if args.duration is not None and not args.duration > 0:
         raise ValueError(f"--duration must be > 0, got {args.duration}")
+    if args.users is not None and not args.secure:
+        raise ValueError("--users is the credentials file of a secured bus: add --secure")
     out = args.out or Path("runs") / f"launch-{args.scenario}-{time.strftime('%Y%m%d-%H%M%S')}"
     summary = launch(args.scenario, args.config, args.overrides, out, args.duration,
                      plots=not args.no_plots, progress=not args.json,
-                     users=args.users if args.secure else None,
+                     users=(args.users or credentials.DEFAULT) if args.secure else None,
                      tls=None if args.tls is None else TlsFiles(*args.tls), faults=args.faults)
     if args.json:
         print(json.dumps(summary, indent=2))

@@ -18,8 +18,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--users", type=Path, metavar="FILE",
                    help="secure the bus: usrpwd authentication with this credentials file "
                    "(protocol/credentials.py) and the key table's access control, default deny")
-    p.add_argument("--deployment", default="default",
-                   help="the deployment whose access control applies (with --users)")
+    p.add_argument("--deployment",
+                   help="the deployment whose access control applies (with --users; default: "
+                   "default)")
     p.add_argument("--tls-cert", type=Path, metavar="FILE",
                    help="TLS listeners (tls/HOST:PORT): the router's certificate (PEM)")
     p.add_argument("--tls-key", type=Path, metavar="FILE",
@@ -44,13 +45,31 @@ def secure(users: Path, deployment: str) -> dict[str, Any]:
             "access_control": acl.access_control(deployment)}
 
 
+def listen_endpoints(args: argparse.Namespace) -> list[str]:
+    """The endpoints to listen on, the options checked first: ValueError for those that cannot
+    take effect together."""
+    if args.deployment is not None and args.users is None:
+        raise ValueError("--deployment names the access control of a secured bus: add "
+                         "--users FILE, or drop --deployment")
+    listen = args.listen or [session.DEFAULT_ROUTER]
+    tls = [e for e in listen if e.startswith("tls/")]
+    if tls and (args.tls_cert is None or args.tls_key is None):
+        raise ValueError(f"--listen {tls[0]}: a TLS listener needs --tls-cert FILE and "
+                         "--tls-key FILE")
+    if not tls and (args.tls_cert is not None or args.tls_key is not None):
+        raise ValueError("--tls-cert/--tls-key serve TLS listeners: add --listen "
+                         "tls/HOST:PORT")
+    return listen
+
+
 def cmd_router(args: argparse.Namespace) -> int:
-    extra = {**({} if args.users is None else secure(args.users, args.deployment)),
+    listen = listen_endpoints(args)
+    deployment = args.deployment or "default"
+    extra = {**({} if args.users is None else secure(args.users, deployment)),
              **session.tls_options(certificate=args.tls_cert, private_key=args.tls_key)}
     realtime.check_priority(args.realtime)
     logger = log.setup("router", args.log_level)
     stop = StopFlag().install()
-    listen = args.listen or [session.DEFAULT_ROUTER]
     if args.mesh:  # a peer's messages reach the others on their own links, not twice
         extra["routing/router/peers_failover_brokering"] = False
     with session.open_session(session.make_config("router", listen=listen, extra=extra)):
@@ -58,7 +77,7 @@ def cmd_router(args: argparse.Namespace) -> int:
                     "; a mesh: never forwarding between its peers" if args.mesh else "",
                     "" if args.users is None else
                     f"; secured: users of {args.users}, access control of deployment "
-                    f"{args.deployment}, default deny", "" if args.tls_cert is None else
+                    f"{deployment}, default deny", "" if args.tls_cert is None else
                     f"; TLS certificate {args.tls_cert}")
         realtime.promote(args.realtime, logger, args.realtime_required)
         while not stop.wait(0.2):

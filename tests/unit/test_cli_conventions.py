@@ -125,12 +125,53 @@ def test_a_peer_without_listen_names_the_fix(capsys: pytest.CaptureFixture[str])
 # ------------------------------------------------------------------ other commands
 
 
-def test_a_setpoint_period_longer_than_the_kinematics_period_is_refused(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    """The controllers' states pace the kinematics board: a 28 ms set-point period at the
-    250 Hz kinematics rate is an error before anything starts; 4 ms is what the launch sets."""
+def test_launch_refuses_what_cannot_work(tmp_path: Path,
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    """A 28 ms set-point period at the 250 Hz kinematics rate (the controllers' states pace
+    the kinematics board; 4 ms is what the launch sets), and --users without --secure."""
     for command in (["launch"], ["faults", "--soak", "1"]):
         err = _error(capsys, [*command, "--set", "emulator.setpoint_period_s=0.028", "--set",
                               "emulator.watchdog_s=0.2", "--out", str(tmp_path / "run")])
         assert "longer than the kinematics period 0.004 s" in err
-        assert not (tmp_path / "run").exists()
+    assert "--users is the credentials file of a secured bus: add --secure" in _error(
+        capsys, ["launch", "--users", str(tmp_path / "users"), "--out", str(tmp_path / "run")])
+    assert not (tmp_path / "run").exists() and not (tmp_path / "users").exists()
+
+
+def test_router_refuses_what_cannot_work(tmp_path: Path,
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    port = free_port()
+    assert "add --users FILE, or drop --deployment" in _error(
+        capsys, ["router", "--listen", f"tcp/127.0.0.1:{port}", "--deployment", "d"])
+    assert f"--listen tls/127.0.0.1:{port}: a TLS listener needs --tls-cert FILE and " \
+        "--tls-key FILE" in _error(capsys, ["router", "--listen", f"tls/127.0.0.1:{port}"])
+    pem = tmp_path / "x.pem"
+    pem.write_text("")
+    assert "serve TLS listeners: add --listen tls/HOST:PORT" in _error(
+        capsys, ["router", "--listen", f"tcp/127.0.0.1:{port}", "--tls-cert", str(pem),
+                 "--tls-key", str(pem)])
+
+
+def test_faults_refuses_what_cannot_work(tmp_path: Path,
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    assert "--judge reads a finished run and runs nothing: drop --only, --soak" in _error(
+        capsys, ["faults", "--judge", str(tmp_path), "--only", "loss", "--soak", "5"])
+    assert "--soak runs the no-fault scenario alone: drop --only" in _error(
+        capsys, ["faults", "--soak", "5", "--only", "loss", "--out", str(tmp_path / "run")])
+    assert "--only rogue-sessions needs the secured bus: drop --insecure" in _error(
+        capsys, ["faults", "--insecure", "--only", "loss,rogue-sessions",
+                 "--out", str(tmp_path / "run")])
+    assert not (tmp_path / "run").exists()
+
+
+def test_inject_refuses_options_its_action_does_not_take(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    where = ["inject", "--connect", f"tcp/127.0.0.1:{free_port()}"]
+    assert "--delay-ms/--jitter-ms are the delay action's: drop them, or inject delay rather " \
+        "than drop" in _error(capsys, [*where, "message", "sys/setpoint", "drop",
+                                       "--delay-ms", "5"])
+    assert "--magnitude: frozen takes none" in _error(
+        capsys, [*where, "sensor", "frozen", "--magnitude", "2"])
+    assert "--magnitude: freeze takes none" in _error(
+        capsys, [*where, "controller", "puma", "freeze", "--magnitude", "0.1"])
+
