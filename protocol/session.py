@@ -434,7 +434,8 @@ def config_from_args(args: argparse.Namespace, role: str | None = None, **kwargs
         connect = [DEFAULT_ROUTER] if mode == "client" else []
     if args.users is not None:
         if role is None:
-            raise ValueError("--users: this command has no role to log in as")
+            raise ValueError("--users: this command has no role to log in as (it runs on an "
+                             "open bus): drop --users")
         kwargs.update(user=role, password=credentials.password(args.users, role))
     if mode == "peer":  # the caller's own options win
         peer = peer_options(args.listen, args.users)

@@ -122,6 +122,13 @@ def test_a_peer_without_listen_names_the_fix(capsys: pytest.CaptureFixture[str])
     assert "a peer needs --listen ENDPOINT" in _error(capsys, ["emulator", "--mode", "peer"])
 
 
+def test_a_relay_given_users_names_the_fix(tmp_path: Path,
+                                           capsys: pytest.CaptureFixture[str]) -> None:
+    """The relays of the latency baseline have no role of the key table to log in as."""
+    assert "has no role to log in as (it runs on an open bus): drop --users" in _error(
+        capsys, ["relay", "servo_comm", "--users", str(tmp_path / "users")])
+
+
 # ------------------------------------------------------------------ other commands
 
 
