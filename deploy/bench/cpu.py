@@ -51,12 +51,12 @@ def register_bench(sub: argparse._SubParsersAction) -> None:
                        "against a replica of its bus traffic alone (the floor)",
                        description=__doc__.split("\n\n")[0])
     p.add_argument("--duration", type=float, default=20.0, metavar="S",
-                   help="seconds of the system's task, then as many of the floor (default 20)")
+                   help="seconds of the system's task, then as many of the floor")
     p.add_argument("--rate", type=float, metavar="HZ",
                    help="kinematics rate (default: supervisor.kinematics.rate_hz, 250); must "
                    "divide the servo rate")
     p.add_argument("--receive", choices=replica.RECEIVE, default="recv",
-                   help="how the floor's replicas receive (default: recv, as the boards do)")
+                   help="how the floor's replicas receive (recv: as the boards do)")
     p.add_argument("--out", type=Path, metavar="DIR",
                    help="output directory (default: runs/bench-cpu-TIME)")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")

@@ -219,17 +219,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("role", choices=ROLES, help="the process it stands for")
     p.add_argument("--traffic", type=Path, required=True, metavar="FILE",
                    help="{key: {msgs_per_s, bytes}} of the system, from `handarm bench cpu`")
-    p.add_argument("--deployment", default="floor", help="the keys' deployment (default: "
-                   "floor)")
+    p.add_argument("--deployment", default="floor", help="the keys' deployment")
     p.add_argument("--receive", choices=RECEIVE, default="recv",
                    help="recv: a thread per subscription blocked in recv(); callback: a "
-                   "Python callback per message (default: recv)")
+                   "Python callback per message")
     p.add_argument("--tick-s", type=float, default=1e-3, metavar="S",
-                   help="the emulator replica's tick period (default 0.001)")
+                   help="the emulator replica's tick period")
     p.add_argument("--realtime", type=int, default=0, metavar="PRIORITY",
-                   help="SCHED_FIFO priority once up (default 0: normal scheduling)")
+                   help="SCHED_FIFO priority once up (0: normal scheduling)")
     session.add_session_arguments(p)
-    p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING"))
+    p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING"),
+                   help="the least severe log record written")
     p.set_defaults(func=cmd_replica)
 
 
