@@ -9,7 +9,8 @@ One invocation, one router:
    received per second; per key, from the recording: messages and bytes per second;
 2. then, on the same router, the floor: a replica of each process (`handarm replica`, the
    traffic of step 1 on the same keys, rates, sizes and QoS, with the same wake-ups, and no
-   work: payloads never decoded) for as long, measured the same way;
+   work: payloads never decoded; peers of a mesh where the system's processes were) for as
+   long, measured the same way;
 3. the ratio of the system's CPU to the floor's.
 
 Timings are measured, never asserted: compare figures of one invocation.
@@ -36,6 +37,7 @@ from handarm.deploy.record.recorder import capture_priority
 from handarm.deploy.system.launch import NICE, System, launch
 from handarm.deploy.system.processes import Process
 from handarm.protocol import session
+from handarm.runtime.net import wait_socket
 from handarm.supervisor.rate import decimation
 
 from . import replica
@@ -72,9 +74,6 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if not rate > 0:
         raise ValueError(f"--rate must be > 0, got {rate}")
     decimation(rate, cfg.emulator.tick_s)  # a clear error before anything starts
-    if cfg.bus.mesh:
-        raise ValueError("bench cpu measures the system through its router: drop "
-                         "--set bus.mesh=true (the floor's replicas are not peers)")
     out = args.out or Path("runs") / f"bench-cpu-{time.strftime('%Y%m%d-%H%M%S')}"
     result = measure(rate, args.duration, args.receive, args.config, args.overrides, out,
                      progress=not args.json)
@@ -158,11 +157,18 @@ def run_floor(system: System, cfg: config.Config, rates: dict[str, dict[str, flo
         for role in replica.ROLES:
             priority = capture_priority(cfg.realtime.priority) if role == "recorder" else \
                 cfg.realtime.priority
-            procs[role] = Process(
-                ["replica", role, "--traffic", str(traffic), "--connect", system.endpoint,
-                 "--deployment", DEPLOYMENT, "--receive", receive, "--tick-s",
-                 repr(cfg.emulator.tick_s), "--realtime", str(priority)],
-                out / f"replica-{role}.log", name=f"replica-{role}", nice=NICE.get(role, 0))
+            args = ["replica", role, "--traffic", str(traffic), "--connect", system.endpoint,
+                    "--deployment", DEPLOYMENT, "--receive", receive, "--tick-s",
+                    repr(cfg.emulator.tick_s), "--realtime", str(priority)]
+            if system.mesh_dir is not None:  # peers as the system's are, on sockets of start 0
+                args += session.peer_arguments(
+                    session.peer_socket(system.mesh_dir, role, 0),
+                    [session.peer_socket(system.mesh_dir, other, 0) for other in procs])
+            procs[role] = Process(args, out / f"replica-{role}.log", name=f"replica-{role}",
+                                  nice=NICE.get(role, 0))
+            if system.mesh_dir is not None:  # the next one links to it
+                wait_socket(session.peer_socket(system.mesh_dir, role, 0), START_TIMEOUT_S,
+                            lambda: _check_alive(procs))
         _wait_up(system.endpoint, procs)
         measured = {**procs, "router": system.processes["router"]}
         before = {name: u for name, p in measured.items() if (u := p.usage()) is not None}

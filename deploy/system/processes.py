@@ -42,15 +42,20 @@ class Usage:
     pid: int
     t_s: float  # time.monotonic() of the reading
     cpu_s: float  # user + system, every thread
-    voluntary: int  # context switches of its threads: blocked (recv, sleep) ...
-    involuntary: int  # ... or preempted
+    switches: dict[int, tuple[int, int]]  # per thread: (voluntary, involuntary)
 
     def since(self, before: Usage) -> dict[str, float]:
-        """% of one core and switches per second from `before` (the same process) to this."""
+        """% of one core and context switches per second from `before` (the same process)
+        to this: voluntary (blocked: a recv, a sleep) and involuntary (preempted), of the
+        threads alive at this reading (those that ended took their counts with them)."""
         wall = self.t_s - before.t_s
+        voluntary = involuntary = 0
+        for tid, (v, i) in self.switches.items():
+            v0, i0 = before.switches.get(tid, (0, 0))
+            voluntary, involuntary = voluntary + v - v0, involuntary + i - i0
         return {"cpu_percent": round(100.0 * (self.cpu_s - before.cpu_s) / wall, 1),
-                "voluntary_per_s": round((self.voluntary - before.voluntary) / wall, 1),
-                "involuntary_per_s": round((self.involuntary - before.involuntary) / wall, 1)}
+                "voluntary_per_s": round(voluntary / wall, 1),
+                "involuntary_per_s": round(involuntary / wall, 1)}
 
 
 class Process:
@@ -95,7 +100,7 @@ class Process:
         Linux (/proc)."""
         try:
             return Usage(self.pid, time.monotonic(), cpu_seconds(self.pid),
-                         *context_switches(self.pid))
+                         context_switches(self.pid))
         except OSError:
             return None
 

@@ -13,20 +13,21 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def context_switches(pid: int) -> tuple[int, int]:
-    """(voluntary, involuntary) context switches of every thread process `pid` has now: a
-    thread that blocks (a recv, a sleep) switches voluntarily, one preempted involuntarily.
-    Threads that have ended are not counted (their switches leave with them). OSError if the
-    process is gone."""
-    voluntary = involuntary = 0
+def context_switches(pid: int) -> dict[int, tuple[int, int]]:
+    """{thread id: (voluntary, involuntary)} context switches of every thread process `pid`
+    has now: a thread that blocks (a recv, a sleep) switches voluntarily, one preempted
+    involuntarily. OSError if the process is gone."""
+    out = {}
     for tid in os.listdir(f"/proc/{pid}/task"):
+        voluntary = involuntary = 0
         try:
             with open(f"/proc/{pid}/task/{tid}/status", encoding="ascii") as f:
                 for line in f:
                     if line.startswith("voluntary_ctxt_switches:"):
-                        voluntary += int(line.split()[1])
+                        voluntary = int(line.split()[1])
                     elif line.startswith("nonvoluntary_ctxt_switches:"):
-                        involuntary += int(line.split()[1])
+                        involuntary = int(line.split()[1])
         except FileNotFoundError:  # a thread that ended between the listing and the read
             continue
-    return voluntary, involuntary
+        out[int(tid)] = (voluntary, involuntary)
+    return out
