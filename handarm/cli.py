@@ -50,6 +50,8 @@ BENCHES = {
                 "the control loop's latency against a pure relay"),
     "cpu": ("handarm.deploy.bench.cpu",
             "each process's CPU and context switches against its bus traffic alone"),
+    "imports": ("handarm.deploy.bench.imports",
+                "each process's start-up time and whether it loads matplotlib or numba"),
     "observer": ("handarm.deploy.bench.observer",
                  "a BLOCK stream's latency while the recorder is stopped"),
 }

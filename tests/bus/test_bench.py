@@ -101,3 +101,19 @@ def test_bench_cpu_json(tmp_path: Path) -> None:
     for role in ("emulator", "servo_comm", "force_acq", "kinematics", "recorder"):
         log = (out / "floor" / f"replica-{role}.log").read_text()
         assert "stopping:" in log and "Traceback" not in log, log
+
+
+def test_bench_imports_json() -> None:
+    """Every process's command measured; the layering it shows: no loop process loads
+    matplotlib, the router and `handarm ctl` load no numba, the launch (it plots) does."""
+    proc = subprocess.run([sys.executable, "-m", "handarm.cli", "bench", "imports", "--runs",
+                           "1", "--json"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    r = json.loads(proc.stdout)["commands"]
+    assert set(r) == {"board kinematics", "board servo_comm", "board force_acq", "emulator",
+                      "record", "router", "relay", "ctl", "launch"}
+    for name, c in r.items():
+        assert 0 < c["imports_s"] < c["wall_s"], (name, c)
+        assert ("matplotlib" in c["loads"]) == (name == "launch"), (name, c)
+    assert r["router"]["loads"] == r["ctl"]["loads"] == r["record"]["loads"] == []
+    assert "numba" in r["emulator"]["loads"] and "numba" in r["board kinematics"]["loads"]
