@@ -559,7 +559,10 @@ class SeqTracker:
         self.stale = 0
 
     def check(self, msg: Mapping[str, Any]) -> str:
-        sender, epoch, seq = msg["sender"], msg["epoch"], msg["seq"]
+        return self.check_header(msg["sender"], msg["epoch"], msg["seq"])
+
+    def check_header(self, sender: str, epoch: int, seq: int) -> str:
+        """`check` of a message by its header's fields."""
         last = self._last.get(sender)
         if last is None or epoch > last[0]:
             self._last[sender] = (epoch, seq)

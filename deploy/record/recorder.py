@@ -3,13 +3,14 @@
 Reception is a FIFO channel per subscription (no Python callback on zenoh's side); the main loop
 moves what they hold into a queue (key, payload bytes, wall-clock ns of that move: the receive
 time, to the writer's polling) and drains the queue: it finds the key's row of the key table,
-decodes the message with the codec and writes its compact JSON on the key's channel (orjson: far
-cheaper than the json module on these float arrays, at the whole system's message rate;
-message encoding json, schema encoding jsonschema: Foxglove does not decode msgpack), with log
+decodes the message into its msgspec Struct (protocol/structs.py: what the codec accepts,
+checked in C) and writes its compact JSON on the key's channel (message encoding json, schema
+encoding jsonschema: Foxglove does not decode msgpack), with log
 and publish time = receive time and sequence = the header's seq (modulo 2^32: MCAP's field is
 32 bits). It records what was on the wire: a map the codec refuses is written and counted
-`invalid`; a payload that is not a msgpack map is counted `undecodable` and not written. Per
-channel and per sender it counts sequence gaps, stale/duplicate and new-epoch messages
+`invalid` (with the codec's reason); a payload that is not a msgpack map is counted
+`undecodable` and not written. Per channel and per sender it counts sequence gaps,
+stale/duplicate and new-epoch messages
 (`codec.SeqTracker`). On every exit path it drains what is queued, writes the counts (metadata
 record `reader.METADATA` and the sidecar FILE.mcap.json), finishes the file (summary and
 indexes) and closes the session.
@@ -33,13 +34,13 @@ from pathlib import Path
 from typing import IO, Any
 
 import msgpack
-import orjson
+import msgspec
 import zenoh
 from mcap.writer import CompressionType, Writer
 
 from handarm import config
 from handarm.config import add_config_options
-from handarm.protocol import codec, keys, session
+from handarm.protocol import codec, keys, session, structs
 from handarm.protocol import messages as msg
 from handarm.protocol.jsonschema import json_schema
 from handarm.protocol.schema import Schema
@@ -74,6 +75,7 @@ CAPTURE_PRIORITY = 1
 WRITER_NICE = 5
 _U32 = 0xFFFFFFFF
 _json = json.JSONEncoder(separators=(",", ":"), allow_nan=False, check_circular=False).encode
+_json_struct = msgspec.json.Encoder().encode
 
 
 @dataclass
@@ -206,26 +208,33 @@ class Recorder:
         ch = self._channels.get(key)
         if ch is None:
             ch = self._channels[key] = self._channel(key)
-        try:
-            obj = codec.decode(ch.schema, payload, ch.joints)
-        except codec.ProtocolError as error:  # written anyway, as the wire carried it
-            try:
-                obj = msgpack.unpackb(codec.unseal(payload), raw=False, strict_map_key=False)
-            except Exception:  # any malformed input: truncated, extra data, bad utf-8, ...
-                obj = None
-            if type(obj) is not dict:
-                ch.undecodable += 1
-                return
-            ch.decoded.record(error)  # `invalid`
-            data = _json(_jsonable(obj)).encode()
-        else:  # valid (finite numbers, known fields): the fast path
+        fast = structs.decode(ch.schema, payload, ch.joints)
+        if fast is not None:  # valid: msgspec checked it as the codec would, and writes JSON
             ch.decoded.accepted += 1
-            data = orjson.dumps(obj, option=orjson.OPT_SERIALIZE_NUMPY)
-        sender, epoch, seq = obj.get("sender"), obj.get("epoch"), obj.get("seq")
-        if type(sender) is str and type(epoch) is int and type(seq) is int:
-            self._track(ch, obj, sender)
-        else:
-            seq = 0
+            data = _json_struct(fast)
+            seq = fast.seq
+            self._track(ch, fast.sender, fast.epoch, seq)
+        else:  # refused: the codec says why; written anyway, as the wire carried it
+            try:
+                codec.decode(ch.schema, payload, ch.joints)
+            except codec.ProtocolError as error:
+                try:
+                    obj = msgpack.unpackb(codec.unseal(payload), raw=False,
+                                          strict_map_key=False)
+                except Exception:  # any malformed input: truncated, extra data, bad utf-8
+                    obj = None
+                if type(obj) is not dict:
+                    ch.undecodable += 1
+                    return
+                ch.decoded.record(error)  # `invalid`
+            else:
+                raise AssertionError(f"{key}: msgspec refused what the codec accepts")
+            data = _json(_jsonable(obj)).encode()
+            sender, epoch, seq = obj.get("sender"), obj.get("epoch"), obj.get("seq")
+            if type(sender) is str and type(epoch) is int and type(seq) is int:
+                self._track(ch, sender, epoch, seq)
+            else:
+                seq = 0
         if not ch.channel_id:
             self._register(key, ch)
         ch.messages += 1
@@ -233,12 +242,12 @@ class Recorder:
         self.writer.add_message(ch.channel_id, t_ns, data, t_ns, seq & _U32)
 
     @staticmethod
-    def _track(ch: _Channel, m: dict[str, Any], sender: str) -> None:
+    def _track(ch: _Channel, sender: str, epoch: int, seq: int) -> None:
         s = ch.senders.get(sender)
         if s is None:
             s = ch.senders[sender] = _Sender()
         lost, tracker = ch.tracker.lost, ch.tracker
-        verdict = tracker.check(m)
+        verdict = tracker.check_header(sender, epoch, seq)
         s.messages += 1
         if verdict == "ok":
             s.sequence_gaps += tracker.lost - lost

@@ -12,7 +12,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from handarm.protocol import codec
+from handarm.protocol import codec, structs
 from handarm.protocol import messages as m
 from handarm.protocol.codec import DecodeStats, Encoder, Header, ProtocolError, SeqTracker
 from handarm.protocol.schema import HEADER, Field, Schema
@@ -112,8 +112,11 @@ def pack(d: Any) -> bytes:
 
 
 def reason_of(schema: Schema, payload: Any, joints: int | None = None) -> str:
+    """Why the codec refuses `payload`; msgspec's decoder (structs.decode) refuses it too."""
     with pytest.raises(ProtocolError) as info:
         codec.decode(schema, payload, joints)
+    if isinstance(payload, bytes):
+        assert structs.decode(schema, payload, joints) is None, info.value.reason
     return info.value.reason
 
 
@@ -152,6 +155,12 @@ def test_round_trip(schema: Schema, controller: str) -> None:
     assert_equal(out, schema, fields)
     # without `joints` the length follows from the message's own controller field
     assert_equal(codec.decode(schema, payload), schema, fields)
+    # msgspec's decoder: the same fields, in the same order, with the same values
+    for joints in (joints_of(schema, controller), None):
+        fast = structs.decode(schema, payload, joints)
+        assert fast is not None and fast.__struct_fields__ == tuple(out)
+        for name, value in out.items():
+            np.testing.assert_array_equal(np.asarray(getattr(fast, name)), value)
 
 
 def test_every_schema_has_a_sample() -> None:
@@ -585,13 +594,19 @@ values = st.recursive(
 
 
 def check_decode(schema: Schema, payload: bytes, joints: int | None) -> str:
-    """decode either returns a valid message or raises ProtocolError: never anything else."""
+    """decode either returns a valid message or raises ProtocolError: never anything else;
+    structs.decode (msgspec) accepts exactly what it accepts, with the same values."""
+    fast = structs.decode(schema, payload, joints)
     try:
         out = codec.decode(schema, payload, joints)
     except ProtocolError as e:
         assert e.reason in codec.REASONS
         assert e.schema == schema.name
+        assert fast is None, (e.reason, fast)
         return e.reason
+    assert fast is not None
+    for f in schema.all_fields:
+        np.testing.assert_array_equal(np.asarray(getattr(fast, f.name)), out[f.name])
     assert set(out) == {f.name for f in schema.all_fields}
     for f in schema.all_fields:
         x = out[f.name]
