@@ -28,8 +28,10 @@ from typing import Any
 import msgpack
 import numpy as np
 
+from . import structs
 from .messages import CONTROLLER_JOINTS
 from .schema import HEADER, Field, Schema
+from .structs import CHECKSUM_BYTES, map_len
 
 # Every reason code a ProtocolError can carry.
 REASONS = (
@@ -49,9 +51,6 @@ REASONS = (
     "bad_version",      # header v differs from the schema's version
     "bad_checksum",     # the CRC-32 trailer does not match: corrupted
 )
-CHECKSUM_BYTES = 4
-
-
 def seal(body: bytes) -> bytes:
     """A msgpack map's bytes with their CRC-32 trailer: a message as it goes on the wire."""
     return body + zlib.crc32(body).to_bytes(CHECKSUM_BYTES, "big")
@@ -61,8 +60,6 @@ def unseal(payload: bytes) -> bytes:
     """The msgpack bytes of a payload (its trailer cut off, not checked)."""
     return payload[:-CHECKSUM_BYTES]
 
-_FMAX = 1.7976931348623157e308  # largest finite float: NaN and +-Inf fail `lo <= x <= hi`
-_I64_LO, _I64_HI = -(2**63), 2**63 - 1  # every integer on the wire is an int64
 
 
 class ProtocolError(ValueError):
@@ -109,14 +106,6 @@ def _wrong_type(x: object, expected: str) -> _Fail:
 # the decoded value, or raises _Fail.
 
 
-def _bounds(f: Field, integer: bool) -> tuple[float, float]:
-    if integer:
-        lo = _I64_LO if f.lo is None else max(_I64_LO, math.ceil(f.lo))
-        hi = _I64_HI if f.hi is None else min(_I64_HI, math.floor(f.hi))
-        return lo, hi
-    return (-_FMAX if f.lo is None else float(f.lo)), (_FMAX if f.hi is None else float(f.hi))
-
-
 def _range_fail(x: float, lo: float, hi: float, what: str = "") -> _Fail:
     if isinstance(x, float) and not math.isfinite(x):
         return _Fail("not_finite", f"{what}{x!r} is not finite")
@@ -124,7 +113,7 @@ def _range_fail(x: float, lo: float, hi: float, what: str = "") -> _Fail:
 
 
 def _int_check(f: Field) -> Callable[[Any], Any]:
-    lo, hi = _bounds(f, True)
+    lo, hi = f.bounds
 
     def check(x: Any) -> int:
         if type(x) is not int:
@@ -137,7 +126,7 @@ def _int_check(f: Field) -> Callable[[Any], Any]:
 
 
 def _float_check(f: Field) -> Callable[[Any], Any]:
-    lo, hi = _bounds(f, False)
+    lo, hi = f.bounds
 
     def check(x: Any) -> float:
         t = type(x)
@@ -182,7 +171,7 @@ def _size_fail(n: int, size: int | None, max_size: int) -> _Fail:
 
 
 def _floats_check(f: Field) -> Callable[[Any, int | None], Any]:
-    lo, hi = _bounds(f, False)
+    lo, hi = f.bounds
     max_size = f.max_size
     asarray = np.array
     f64 = np.float64
@@ -206,7 +195,7 @@ def _floats_check(f: Field) -> Callable[[Any, int | None], Any]:
 
 
 def _ints_check(f: Field) -> Callable[[Any, int | None], Any]:
-    lo, hi = _bounds(f, True)
+    lo, hi = f.bounds
     max_size = f.max_size
     asarray = np.array
     i64 = np.int64
@@ -241,18 +230,6 @@ _SCALAR = {"int": _int_check, "float": _float_check, "bool": _bool_check, "str":
 _ARRAY = {"floats": _floats_check, "ints": _ints_check}
 
 
-def _map_len(payload: bytes) -> int:
-    """The entry count declared by the top-level map header (duplicate keys collapse in a dict)."""
-    b = payload[0]
-    if 0x80 <= b <= 0x8F:
-        return b & 0x0F
-    if b == 0xDE:
-        return int.from_bytes(payload[1:3], "big")
-    if b == 0xDF:
-        return int.from_bytes(payload[1:5], "big")
-    return -1
-
-
 class _Plan:
     """A schema compiled into a list of checks (built once per schema)."""
 
@@ -281,11 +258,24 @@ class _Plan:
                     raise ValueError(f"{schema.name}.{f.name}: unknown size {size!r}")
                 self.checks.append((f.name, _ARRAY[f.kind](f), size))
         self.has_joints = any(size == "joints" for _, _, size in self.checks)
+        self.arrays = tuple((f.name, np.float64 if f.kind == "floats" else np.int64)
+                            for f in fields if f.kind in _ARRAY)
         self.controller_field = any(f.name == "controller" for f in fields)
         m = self.max_bytes
         self.unpack_kw: dict[str, Any] = dict(
             raw=False, strict_map_key=True, use_list=True, ext_hook=_refuse_ext,
             max_str_len=m, max_bin_len=m, max_array_len=m, max_map_len=m // 2, max_ext_len=m)
+
+    def as_dict(self, m: structs.Struct) -> dict[str, Any]:
+        """A message msgspec accepted as the dict the checks below would return."""
+        out = {name: getattr(m, name) for name in self.order}
+        for name, dtype in self.arrays:
+            if name in out:
+                out[name] = np.array(out[name], dtype=dtype)
+        for name in self.optional:
+            if out[name] is structs.UNSET:
+                del out[name]
+        return out
 
     def fail(self, reason: str, field: str | None, detail: str) -> ProtocolError:
         return ProtocolError(reason, self.name, field, detail)
@@ -318,7 +308,7 @@ class _Plan:
             if isinstance(obj, msgpack.Timestamp):
                 raise self.fail("ext_type", None, "msgpack timestamp ext refused")
             raise self.fail("not_a_map", None, f"top level is a {_type_name(obj)}, not a map")
-        if len(obj) != _map_len(body):
+        if len(obj) != map_len(body):
             raise self.fail("duplicate_field", None, "a key appears more than once in the map")
         return obj
 
@@ -387,7 +377,21 @@ def decode(schema: Schema, payload: bytes, joints: int | None = None) -> dict[st
     the length follows from the message's own `controller` field. Returns a dict of every
     field (header included) with float arrays as float64 and int arrays as int64 numpy arrays.
     Raises ProtocolError, and nothing else, for any bad input.
+
+    msgspec checks the message first (structs.decode, in C); only a message it refuses goes
+    through `checked_decode`, the checks in Python, which name the reason.
     """
+    plan = _plan(schema)
+    if type(payload) is bytes:
+        fast = structs.decode(schema, payload, joints)
+        if fast is not None:
+            return plan.as_dict(fast)
+    return plan.decode(payload, joints)
+
+
+def checked_decode(schema: Schema, payload: Any, joints: int | None = None) -> dict[str, Any]:
+    """`decode` by the checks in Python alone: the reference msgspec's acceptance is tested
+    against (tests/unit/test_codec.py), and what names a refusal's reason."""
     return _plan(schema).decode(payload, joints)
 
 

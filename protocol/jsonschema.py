@@ -10,7 +10,6 @@ from __future__ import annotations
 
 from typing import Any
 
-from .codec import _bounds
 from .messages import SYSTEM_JOINTS
 from .schema import Field, Schema
 
@@ -26,7 +25,7 @@ def _number(f: Field) -> dict[str, Any]:
     """The type and range of a number (or of every item of an array of numbers)."""
     out: dict[str, Any] = {"type": _JSON_TYPE[f.kind]}
     if out["type"] == "integer":  # every integer on the wire is an int64: always bounded
-        out["minimum"], out["maximum"] = _bounds(f, True)
+        out["minimum"], out["maximum"] = f.bounds
     else:
         if f.lo is not None:
             out["minimum"] = float(f.lo)

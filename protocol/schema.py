@@ -9,9 +9,12 @@ field that counts them).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 KINDS = ("int", "float", "str", "bool", "floats", "ints")
+FLOAT_MAX = 1.7976931348623157e308  # largest finite float: NaN and +-Inf fail `lo <= x <= hi`
+I64_LO, I64_HI = -(2**63), 2**63 - 1  # every integer on the wire is an int64
 
 
 @dataclass(frozen=True)
@@ -35,6 +38,17 @@ class Field:
         if self.rows is not None and (self.kind not in ("floats", "ints") or
                                       not isinstance(self.size, int)):
             raise ValueError(f"field {self.name}: rows need an array of a fixed row size")
+
+    @property
+    def bounds(self) -> tuple[float, float]:
+        """The inclusive range a number (or every item of an array) must lie in: an integer
+        within int64 whatever lo and hi say, a float finite."""
+        if self.kind in ("int", "ints"):
+            lo = I64_LO if self.lo is None else max(I64_LO, math.ceil(self.lo))
+            hi = I64_HI if self.hi is None else min(I64_HI, math.floor(self.hi))
+            return lo, hi
+        return (-FLOAT_MAX if self.lo is None else float(self.lo),
+                FLOAT_MAX if self.hi is None else float(self.hi))
 
 
 @dataclass(frozen=True)

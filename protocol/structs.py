@@ -19,15 +19,29 @@ from typing import Annotated, Any, Literal
 
 import msgspec
 
-from .codec import CHECKSUM_BYTES, _bounds, _map_len
 from .messages import CONTROLLER_JOINTS
 from .schema import Field, Schema
 
 Struct = msgspec.Struct
+UNSET = msgspec.UNSET
+CHECKSUM_BYTES = 4  # every payload ends with the CRC-32 of its msgpack map (SPEC.md)
+
+
+def map_len(body: bytes) -> int:
+    """The entry count the top-level map header of `body` declares (-1: not a map): a dict
+    collapses a key given twice, the header does not."""
+    b = body[0]
+    if 0x80 <= b <= 0x8F:
+        return b & 0x0F
+    if b == 0xDE:
+        return int.from_bytes(body[1:3], "big")
+    if b == 0xDF:
+        return int.from_bytes(body[1:5], "big")
+    return -1
 
 
 def _item(f: Field) -> Any:
-    lo, hi = _bounds(f, f.kind in ("int", "ints"))
+    lo, hi = f.bounds
     base = int if f.kind in ("int", "ints") else float
     return Annotated[base, msgspec.Meta(ge=lo, le=hi)]
 
@@ -125,7 +139,7 @@ def decode(schema: Schema, payload: bytes, joints: int | None = None) -> Struct 
         return None
     present = plan.required + sum(1 for name in plan.optional
                                   if getattr(m, name) is not msgspec.UNSET)
-    if _map_len(body) != present:
+    if map_len(body) != present:
         return None  # a key given twice: the map declares more entries than it has fields
     for name, rows, size in plan.blocks:
         if len(getattr(m, name)) != getattr(m, rows) * size:

@@ -112,9 +112,13 @@ def pack(d: Any) -> bytes:
 
 
 def reason_of(schema: Schema, payload: Any, joints: int | None = None) -> str:
-    """Why the codec refuses `payload`; msgspec's decoder (structs.decode) refuses it too."""
+    """Why the codec refuses `payload`; its checks in Python say the same, and msgspec's
+    decoder (structs.decode) refuses it too."""
     with pytest.raises(ProtocolError) as info:
         codec.decode(schema, payload, joints)
+    with pytest.raises(ProtocolError) as checked:
+        codec.checked_decode(schema, payload, joints)
+    assert checked.value.reason == info.value.reason
     if isinstance(payload, bytes):
         assert structs.decode(schema, payload, joints) is None, info.value.reason
     return info.value.reason
@@ -598,15 +602,25 @@ def check_decode(schema: Schema, payload: bytes, joints: int | None) -> str:
     structs.decode (msgspec) accepts exactly what it accepts, with the same values."""
     fast = structs.decode(schema, payload, joints)
     try:
-        out = codec.decode(schema, payload, joints)
+        out = codec.checked_decode(schema, payload, joints)
     except ProtocolError as e:
         assert e.reason in codec.REASONS
         assert e.schema == schema.name
         assert fast is None, (e.reason, fast)
+        with pytest.raises(ProtocolError) as again:
+            codec.decode(schema, payload, joints)
+        assert (again.value.reason, again.value.field) == (e.reason, e.field)
         return e.reason
     assert fast is not None
     for f in schema.all_fields:
         np.testing.assert_array_equal(np.asarray(getattr(fast, f.name)), out[f.name])
+    viewed = codec.decode(schema, payload, joints)  # msgspec's path: the same dict
+    assert list(viewed) == list(out)
+    for name, x in out.items():
+        assert type(viewed[name]) is type(x), name
+        np.testing.assert_array_equal(viewed[name], x)
+        if isinstance(x, np.ndarray):
+            assert viewed[name].dtype == x.dtype, name
     assert set(out) == {f.name for f in schema.all_fields}
     for f in schema.all_fields:
         x = out[f.name]
