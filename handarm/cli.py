@@ -46,6 +46,8 @@ COMMANDS = {
 BENCHES = {
     "solver": ("handarm.deploy.bench.solver_step", "one full solver step, per model"),
     "emulator": ("handarm.deploy.bench.emulator", "the emulated hardware in real time"),
+    "tick": ("handarm.deploy.bench.tick",
+             "the emulator's CPU per servo tick in process (tick and writes)"),
     "latency": ("handarm.deploy.bench.latency",
                 "the control loop's latency against a pure relay"),
     "cpu": ("handarm.deploy.bench.cpu",
