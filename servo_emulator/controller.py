@@ -25,15 +25,27 @@ are protocol/SPEC.md's "Controller state machine" and "Reset handshake":
   20 ticks so that encoder quantisation does not mask it), the
   measured position is held, powered; set-points are refused until a reset, which is accepted
   only at standstill and moves to READY with hold_q = the measured position.
+
+The servo tick is compiled (`servo_tick`, numba): the controller's numeric state lives in arrays
+(`ServoData`: the commands, the held position, the segment towards the newest set-point, the
+encoder history, and the mode, tick and latches as integers), which controllers may share side
+by side (the emulated hardware's three do: its compiled tick reads their commands at once).
+The Python object keeps what is event-driven: set-points and commands as they arrive, the
+sender's sequence, the counters and the change flag, which the tick reports as events.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 MODES = ("INIT", "READY", "RUNNING", "SAFE_HOLD")
+INIT, READY, RUNNING, SAFE_HOLD = range(4)
+FAULTS = ("none", "watchdog", "estop")
+NO_FAULT, WATCHDOG, ESTOP = range(3)
 STANDSTILL_RAD_S = 0.01
 STANDSTILL_WINDOW = 20  # ticks: the speed check spans them (one encoder count per tick would
 # read 0.02 rad/s on the Puma; over 20 ticks two counts read 2e-3 rad/s)
@@ -108,44 +120,108 @@ class Counters:
     missed_periods: int = 0
 
 
-@dataclass
-class _Segment:
-    """The interpolation towards the newest set-point."""
+# Rows of ServoData.cmd: the command the joints' PD laws track, the held position, and the
+# segment towards the newest set-point (its start: the command when it came; goal; velocity).
+Q_CMD, QD_CMD, HOLD, SEG_START, SEG_GOAL, SEG_VFF = range(6)
+CMD_ROWS = 6
+# Fields of ServoData.ints: the mode (MODES), the ticks done, the tick of the last set-point
+# applied, standstill (0/1), the latched fault (FAULTS) and the tick it latched at (0: none).
+MODE, TICK, SETPOINT_TICK, STANDSTILL, FAULT, FAULT_TICK = range(6)
+INT_FIELDS = 6
+# Rows of a controller's limits (the kernels' view of its ControllerConfig).
+LOWER, UPPER, DECEL = range(3)
+# What `servo_tick` reports (bits): the status changed; a set-point period went by without one.
+CHANGED, MISSED = 1, 2
 
-    start: np.ndarray
-    goal: np.ndarray
-    velocity_ff: np.ndarray
-    start_tick: int
+
+@dataclass(frozen=True, eq=False)
+class ServoData:
+    """A controller's state for its compiled tick: columns lo : lo + n of `cmd` (CMD_ROWS rows)
+    and of `history` (its last STANDSTILL_WINDOW encoder reads, row tick % STANDSTILL_WINDOW),
+    and its own `ints` (INT_FIELDS)."""
+
+    cmd: np.ndarray
+    history: np.ndarray
+    ints: np.ndarray
+    lo: int
 
 
-@dataclass
+def servo_data(joints: Sequence[slice]) -> list[ServoData]:
+    """The state of controllers on the columns `joints` of shared arrays (zeros: INIT)."""
+    width = max(s.stop for s in joints)
+    cmd, history = np.zeros((CMD_ROWS, width)), np.zeros((STANDSTILL_WINDOW, width))
+    ints = np.zeros((len(joints), INT_FIELDS), dtype=np.int64)
+    return [ServoData(cmd, history, ints[k], s.start) for k, s in enumerate(joints)]
+
+
 class Controller:
-    config: ControllerConfig
-    mode: str = "INIT"
-    fault: str = "none"
-    tick_count: int = 0
-    counters: Counters = field(default_factory=Counters)
-    hold_q: np.ndarray = field(init=False)
-    q_cmd: np.ndarray = field(init=False)
-    qdot_cmd: np.ndarray = field(init=False)
-    standstill: bool = False
-    last_seq: int = 0
-    last_epoch: int = -1
-    last_setpoint_tick: int = 0
-    last_setpoint_q: np.ndarray | None = None
-    last_origin_ns: int = 0
-    last_rx_ns: int = 0
-    fault_tick: int = 0  # the tick the fault latched at (0: none)
-    changed: bool = True  # the status changed since the last `take_changed`
-    _segment: _Segment | None = None
+    def __init__(self, config: ControllerConfig, data: ServoData | None = None) -> None:
+        n = config.n
+        data = data if data is not None else servo_data([slice(0, n)])[0]
+        if data.lo < 0 or data.lo + n > data.cmd.shape[1]:
+            raise ValueError(f"controller {config.name}: its {n} columns from {data.lo} are "
+                             "not in its data")
+        self.config = config
+        self.counters = Counters()
+        self.last_seq = 0
+        self.last_epoch = -1
+        self.last_setpoint_q: np.ndarray | None = None
+        self.last_origin_ns = 0
+        self.last_rx_ns = 0
+        self.changed = True  # the status changed since the last `take_changed`
+        self._max_age_ns = round(config.max_age_s * 1e9)
+        limits = np.stack([config.qlim[0], config.qlim[1], config.decel_limit]).astype(float)
+        limits.setflags(write=False)
+        self._limits = limits
+        self._timing = (config.tick_s, config.period_ticks, config.watchdog_ticks)
+        self._cmd, self._history, self._ints, self._lo = data.cmd, data.history, data.ints, \
+            data.lo
+        cols = slice(data.lo, data.lo + n)
+        self._q_cmd, self._qdot_cmd = data.cmd[Q_CMD, cols], data.cmd[QD_CMD, cols]
+        self._hold_q = data.cmd[HOLD, cols]
+        self._segment = data.cmd[SEG_START:SEG_VFF + 1, cols]  # start, goal, velocity
 
-    def __post_init__(self) -> None:
-        n = self.config.n
-        self.hold_q = np.zeros(n)
-        self.q_cmd = np.zeros(n)
-        self.qdot_cmd = np.zeros(n)
-        self._history = np.zeros((STANDSTILL_WINDOW, n))
-        self._max_age_ns = round(self.config.max_age_s * 1e9)
+    # ---------------------------------------------------------------- the state (views)
+
+    @property
+    def mode(self) -> str:
+        return MODES[self._ints[MODE]]
+
+    @property
+    def fault(self) -> str:
+        return FAULTS[self._ints[FAULT]]
+
+    @property
+    def fault_tick(self) -> int:
+        """The tick the fault latched at (0: none)."""
+        return int(self._ints[FAULT_TICK])
+
+    @property
+    def tick_count(self) -> int:
+        return int(self._ints[TICK])
+
+    @property
+    def last_setpoint_tick(self) -> int:
+        return int(self._ints[SETPOINT_TICK])
+
+    @property
+    def standstill(self) -> bool:
+        return bool(self._ints[STANDSTILL])
+
+    @property
+    def hold_q(self) -> np.ndarray:
+        """The held position (a view: it changes with the controller)."""
+        return self._hold_q
+
+    @property
+    def q_cmd(self) -> np.ndarray:
+        """The position command of the last tick (a view)."""
+        return self._q_cmd
+
+    @property
+    def qdot_cmd(self) -> np.ndarray:
+        """The velocity command of the last tick (a view)."""
+        return self._qdot_cmd
 
     # ---------------------------------------------------------------- inputs
 
@@ -163,24 +239,25 @@ class Controller:
                 np.all(np.isfinite(q)) and np.all(np.isfinite(qdot))):
             c.rejected_invalid += 1
             return "rejected_invalid"
-        if self.mode not in ("READY", "RUNNING"):
+        mode = self._ints[MODE]
+        if mode != READY and mode != RUNNING:
             c.rejected_mode += 1
             return "rejected_mode"
-        if self.mode == "READY" and np.any(
-                np.abs(q - self.hold_q) > self.config.resume_counts * self.config.resolution):
+        if mode == READY and np.any(
+                np.abs(q - self._hold_q) > self.config.resume_counts * self.config.resolution):
             c.rejected_mode += 1
             return "rejected_mode"
         if not self._within_limits(q, qdot):
             c.rejected_limits += 1
             return "rejected_limits"
         self.last_epoch, self.last_seq = epoch, seq
-        self.last_setpoint_tick = self.tick_count
+        self._ints[SETPOINT_TICK] = self._ints[TICK]
         self.last_setpoint_q = q
         self.last_origin_ns, self.last_rx_ns = int(sp["origin_ns"]), rx_ns
-        self._segment = _Segment(start=self.q_cmd.copy(), goal=q, velocity_ff=qdot,
-                                 start_tick=self.tick_count)
-        if self.mode == "READY":
-            self._set_mode("RUNNING")
+        seg = self._segment
+        seg[0], seg[1], seg[2] = self._q_cmd, q, qdot
+        if mode == READY:
+            self._set_mode(RUNNING)
         c.applied += 1
         return "applied"
 
@@ -190,113 +267,195 @@ class Controller:
             return False
         if np.any(np.abs(qdot) > cfg.qdot_max):
             return False
-        previous = self.hold_q if self.last_setpoint_q is None or self.mode == "READY" \
+        mode = self._ints[MODE]
+        previous = self._hold_q if self.last_setpoint_q is None or mode == READY \
             else self.last_setpoint_q
         ticks = max(self.tick_count - self.last_setpoint_tick, cfg.period_ticks) \
-            if self.mode == "RUNNING" else cfg.period_ticks
+            if mode == RUNNING else cfg.period_ticks
         step_max = cfg.qdot_max * ticks * cfg.tick_s * cfg.jump_margin
         return bool(np.all(np.abs(q - previous) <= step_max))
 
     def command(self, name: str, q_meas: np.ndarray) -> bool:
         """An explicit command; returns whether it was accepted."""
         if name == "estop":
-            self._trip("estop")
+            if _trip(self._ints, ESTOP):
+                self.changed = True
             return True
-        if name == "reset" and self.mode == "SAFE_HOLD" and self.standstill:
-            self.hold_q = self._inside(q_meas)
-            self.q_cmd = self.hold_q.copy()
-            self.qdot_cmd[:] = 0.0
-            self.fault = "none"
-            self.fault_tick = 0
+        if name == "reset" and self._ints[MODE] == SAFE_HOLD and self._ints[STANDSTILL]:
+            _hold_measured(self._limits, self._cmd, self._lo, self._measured(q_meas))
+            self._qdot_cmd[:] = 0.0
+            self._ints[FAULT] = NO_FAULT
+            self._ints[FAULT_TICK] = 0
             self.last_setpoint_q = None
-            self._segment = None
-            self._set_mode("READY")
+            self._set_mode(READY)
             return True
         return False
 
     # ---------------------------------------------------------------- the servo tick
 
     def tick(self, q_meas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Advance one servo tick; returns (q_cmd, qdot_cmd) for the PD laws."""
-        cfg = self.config
-        self._history[self.tick_count % STANDSTILL_WINDOW] = q_meas
-        if self.mode == "INIT":
-            self.hold_q = self._inside(q_meas)
-            self.q_cmd = self.hold_q.copy()
-            self._set_mode("READY")
-        elif self.mode == "READY":
-            self.q_cmd = self.hold_q.copy()
-            self.qdot_cmd[:] = 0.0
-        elif self.mode == "RUNNING":
-            since = self.tick_count - self.last_setpoint_tick
-            if since >= cfg.watchdog_ticks:
-                self._trip("watchdog")
-            else:
-                if since >= cfg.period_ticks and since % cfg.period_ticks == 0:
-                    self.counters.missed_periods += 1
-                self._follow()
-        if self.mode == "SAFE_HOLD":
-            self._decelerate(q_meas)
-        self.tick_count += 1
-        return self.q_cmd, self.qdot_cmd
-
-    def _follow(self) -> None:
-        seg, cfg = self._segment, self.config
-        assert seg is not None
-        i = self.tick_count - seg.start_tick + 1  # this tick's command is i ticks along
-        if i <= cfg.period_ticks:
-            rate = (seg.goal - seg.start) / (cfg.period_ticks * cfg.tick_s)
-            self.q_cmd = seg.start + rate * (i * cfg.tick_s)
-            self.qdot_cmd = rate
-        else:  # missed set-point: extrapolate the last set-point's velocity
-            self.qdot_cmd = seg.velocity_ff.copy()
-            self.q_cmd = self.q_cmd + seg.velocity_ff * cfg.tick_s
-
-    def _trip(self, fault: str) -> None:
-        if self.mode == "SAFE_HOLD":
-            return
-        self.fault = fault
-        self.fault_tick = self.tick_count
-        self.standstill = False
-        self._segment = None
-        self._set_mode("SAFE_HOLD")
-
-    def measured_speed(self) -> np.ndarray:
-        """|q_meas| rate over the last STANDSTILL_WINDOW ticks (quantisation-robust)."""
-        w = min(self.tick_count + 1, STANDSTILL_WINDOW) - 1
-        if w < 1:
-            return np.full(self.config.n, np.inf)
-        now = self._history[self.tick_count % STANDSTILL_WINDOW]
-        then = self._history[(self.tick_count - w) % STANDSTILL_WINDOW]
-        return np.abs(now - then) / (w * self.config.tick_s)
-
-    def _decelerate(self, q_meas: np.ndarray) -> None:
-        cfg = self.config
-        if not self.standstill:
-            dv = cfg.decel_limit * cfg.tick_s
-            v = self.qdot_cmd
-            self.qdot_cmd = np.sign(v) * np.maximum(np.abs(v) - dv, 0.0)
-            self.q_cmd = np.clip(self.q_cmd + self.qdot_cmd * cfg.tick_s, cfg.qlim[0],
-                                 cfg.qlim[1])
-            if not np.any(self.qdot_cmd) and np.all(self.measured_speed() < STANDSTILL_RAD_S):
-                self.standstill = True
-                self.hold_q = self._inside(q_meas)
-                self.q_cmd = self.hold_q.copy()
+        """Advance one servo tick; returns (q_cmd, qdot_cmd) for the PD laws (views)."""
+        tick_s, period_ticks, watchdog_ticks = self._timing
+        if type(q_meas) is not np.ndarray:
+            q_meas = np.asarray(q_meas, dtype=float)
+        events = servo_tick(self._limits, tick_s, period_ticks, watchdog_ticks, self._cmd,
+                            self._history, self._ints, self._lo, q_meas)
+        if events:
+            if events < 0:
+                self._measured(q_meas)  # raises: the wrong shape
+            if events & MISSED:
+                self.counters.missed_periods += 1
+            if events & CHANGED:
                 self.changed = True
-        else:
-            self.q_cmd = self.hold_q.copy()
-            self.qdot_cmd[:] = 0.0
+        return self._q_cmd, self._qdot_cmd
 
-    def _inside(self, q_meas: np.ndarray) -> np.ndarray:
-        """The measured position as a position to hold: inside the joint limits (braking ends
-        at a limit, and its encoder count may read just beyond it; a held position outside
-        would make the bumpless first set-point, = hold_q, one the limits refuse)."""
-        return np.clip(q_meas, self.config.qlim[0], self.config.qlim[1])
+    def _measured(self, q_meas: np.ndarray) -> np.ndarray:
+        """q_meas as the kernels take it: float, of this controller's joints."""
+        if type(q_meas) is not np.ndarray or q_meas.dtype != np.float64:
+            q_meas = np.asarray(q_meas, dtype=float)
+        if q_meas.shape != (self.config.n,):
+            raise ValueError(f"controller {self.config.name}: q_meas must have shape "
+                             f"({self.config.n},), got {q_meas.shape}")
+        return q_meas
 
-    def _set_mode(self, mode: str) -> None:
-        self.mode = mode
+    def _set_mode(self, mode: int) -> None:
+        self._ints[MODE] = mode
         self.changed = True
 
     def take_changed(self) -> bool:
         changed, self.changed = self.changed, False
         return changed
+
+
+# ---------------------------------------------------------------- the compiled tick
+
+@njit(cache=True)
+def _clip(x: float, lower: float, upper: float) -> float:
+    """np.clip of one float: the larger of x and lower, then the smaller of that and upper
+    (a NaN stays NaN), as numpy's loop takes them."""
+    x = x if x != x or x > lower else lower
+    return x if x != x or x < upper else upper
+
+
+@njit(cache=True)
+def _hold_measured(limits: np.ndarray, cmd: np.ndarray, lo: int, q_meas: np.ndarray) -> None:
+    """hold_q = q_cmd = the measured position inside the joint limits (braking ends at a limit,
+    and its encoder count may read just beyond it; a held position outside would make the
+    bumpless first set-point, = hold_q, one the limits refuse)."""
+    for k in range(q_meas.shape[0]):
+        held = _clip(q_meas[k], limits[LOWER, k], limits[UPPER, k])
+        cmd[HOLD, lo + k] = held
+        cmd[Q_CMD, lo + k] = held
+
+
+@njit(cache=True)
+def _trip(ints: np.ndarray, fault: int) -> bool:
+    """Latch `fault` and enter SAFE_HOLD; False (nothing changed) if already there."""
+    if ints[MODE] == SAFE_HOLD:
+        return False
+    ints[FAULT] = fault
+    ints[FAULT_TICK] = ints[TICK]
+    ints[STANDSTILL] = 0
+    ints[MODE] = SAFE_HOLD
+    return True
+
+
+@njit(cache=True)
+def _follow(cmd: np.ndarray, lo: int, n: int, i: int, tick_s: float,
+            period_ticks: int) -> None:
+    """The command i ticks along the segment: linear towards the goal over one period, then
+    the last set-point's velocity extrapolated."""
+    if i <= period_ticks:
+        span = period_ticks * tick_s
+        t = i * tick_s
+        for j in range(lo, lo + n):
+            rate = (cmd[SEG_GOAL, j] - cmd[SEG_START, j]) / span
+            cmd[Q_CMD, j] = cmd[SEG_START, j] + rate * t
+            cmd[QD_CMD, j] = rate
+    else:  # missed set-point
+        for j in range(lo, lo + n):
+            v = cmd[SEG_VFF, j]
+            cmd[QD_CMD, j] = v
+            cmd[Q_CMD, j] = cmd[Q_CMD, j] + v * tick_s
+
+
+@njit(cache=True)
+def _still(history: np.ndarray, lo: int, n: int, tick: int, tick_s: float) -> bool:
+    """|q_meas| rate over the last STANDSTILL_WINDOW ticks below STANDSTILL_RAD_S on every
+    joint (quantisation-robust; never on the first tick)."""
+    w = min(tick + 1, STANDSTILL_WINDOW) - 1
+    if w < 1:
+        return False
+    now, then = tick % STANDSTILL_WINDOW, (tick - w) % STANDSTILL_WINDOW
+    span = w * tick_s
+    for j in range(lo, lo + n):
+        if not abs(history[now, j] - history[then, j]) / span < STANDSTILL_RAD_S:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _decelerate(limits: np.ndarray, cmd: np.ndarray, history: np.ndarray, ints: np.ndarray,
+                lo: int, q_meas: np.ndarray, tick_s: float) -> bool:
+    """SAFE_HOLD: the velocity command towards zero at the deceleration limit, then the
+    measured position held at standstill; True when standstill is reached."""
+    n = q_meas.shape[0]
+    if ints[STANDSTILL]:
+        for j in range(lo, lo + n):
+            cmd[Q_CMD, j] = cmd[HOLD, j]
+            cmd[QD_CMD, j] = 0.0
+        return False
+    moving = False
+    for k in range(n):
+        j = lo + k
+        v = cmd[QD_CMD, j]
+        slower = abs(v) - limits[DECEL, k] * tick_s
+        slower = slower if slower != slower or slower > 0.0 else 0.0  # np.maximum
+        sign = 1.0 if v > 0.0 else (-1.0 if v < 0.0 else (0.0 if v == 0.0 else v))  # np.sign
+        v = sign * slower
+        cmd[QD_CMD, j] = v
+        cmd[Q_CMD, j] = _clip(cmd[Q_CMD, j] + v * tick_s, limits[LOWER, k], limits[UPPER, k])
+        moving = moving or v != 0.0
+    if moving or not _still(history, lo, n, ints[TICK], tick_s):
+        return False
+    ints[STANDSTILL] = 1
+    _hold_measured(limits, cmd, lo, q_meas)
+    return True
+
+
+@njit(cache=True)
+def servo_tick(limits: np.ndarray, tick_s: float, period_ticks: int, watchdog_ticks: int,
+               cmd: np.ndarray, history: np.ndarray, ints: np.ndarray, lo: int,
+               q_meas: np.ndarray) -> int:
+    """One servo tick of the controller whose state is (cmd, history, ints) at columns lo..;
+    returns the events (CHANGED, MISSED bits), or -1 (nothing done) if q_meas is not (n,)."""
+    n = limits.shape[1]
+    if q_meas.shape[0] != n:
+        return -1
+    tick = ints[TICK]
+    row = tick % STANDSTILL_WINDOW
+    for k in range(n):
+        history[row, lo + k] = q_meas[k]
+    events = 0
+    mode = ints[MODE]
+    if mode == INIT:
+        _hold_measured(limits, cmd, lo, q_meas)
+        ints[MODE] = READY
+        events |= CHANGED
+    elif mode == READY:
+        for j in range(lo, lo + n):
+            cmd[Q_CMD, j] = cmd[HOLD, j]
+            cmd[QD_CMD, j] = 0.0
+    elif mode == RUNNING:
+        since = tick - ints[SETPOINT_TICK]
+        if since >= watchdog_ticks:
+            _trip(ints, WATCHDOG)
+            events |= CHANGED
+        else:
+            if since >= period_ticks and since % period_ticks == 0:
+                events |= MISSED
+            _follow(cmd, lo, n, since + 1, tick_s, period_ticks)
+    if ints[MODE] == SAFE_HOLD and _decelerate(limits, cmd, history, ints, lo, q_meas, tick_s):
+        events |= CHANGED
+    ints[TICK] = tick + 1
+    return events

@@ -28,7 +28,7 @@ from handarm.protocol import messages as msg
 from handarm.protocol.fault_spec import FaultSpec, FaultSpecError
 
 from . import plant
-from .controller import Controller, ControllerConfig
+from .controller import Controller, ControllerConfig, servo_data
 from .emulator_params import EmulatorParams
 from .hardware_faults import Faults
 from .sensors import ForceSensors, Reading
@@ -65,7 +65,9 @@ class Hardware:
         self.plant_params = plant.hand_arm_params()
         q0 = np.asarray(params.start, dtype=float) if params.start else self.model.q0
         self.state = plant.make_state(self.plant_params, q0)
-        self.controllers = {name: Controller(controller_config(params, name)) for name in JOINTS}
+        data = servo_data([msg.CONTROLLER_SLICES[name] for name in JOINTS])
+        self.controllers = {name: Controller(controller_config(params, name), d)
+                            for name, d in zip(JOINTS, data, strict=True)}
         self.world = World(self.model, plane if params.plane_contact else None,
                            params.object if params.held_object else None)
         self.sensors = ForceSensors(params.sensors, params.tick_s)
