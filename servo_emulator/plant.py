@@ -183,6 +183,14 @@ def gravity_kernel(dh: np.ndarray, parent: np.ndarray, pre: np.ndarray, mass: np
     no_tools = np.empty((0, 4, 4))
     tree.forward(dh, parent, pre, np.empty(0, dtype=np.int64), no_tools, q, axes, frames,
                  no_tools)
+    frames_gravity(mass, com, g, axes, frames, out)
+
+
+@njit(cache=True)
+def frames_gravity(mass: np.ndarray, com: np.ndarray, g: float, axes: np.ndarray,
+                   frames: np.ndarray, out: np.ndarray) -> None:
+    """Holding torque tau_g (len(mass)) of a serial chain from its joint frames
+    (`tree.forward`'s axes and frames; link i's are entry i)."""
     n = mass.shape[0]
     m_acc = 0.0
     cx = 0.0
@@ -537,10 +545,17 @@ def substep_kernel(table: np.ndarray, arm: np.ndarray, dh: np.ndarray, parent: n
                    x: np.ndarray, tau_ext: np.ndarray, h: float, q6: np.ndarray,
                    axes: np.ndarray, frames: np.ndarray, g6: np.ndarray) -> None:
     """One semi-implicit Euler sub-step of length h on x[Q], x[QD], in place."""
+    if arm.shape[0] == 6:
+        _arm_gravity(arm, x[Q], dh, parent, pre, mass, com, q6, axes, frames, g6)
+    joint_substep(table, arm, spring, x, tau_ext, g6, h)
+
+
+@njit(cache=True)
+def joint_substep(table: np.ndarray, arm: np.ndarray, spring: np.ndarray, x: np.ndarray,
+                  tau_ext: np.ndarray, g6: np.ndarray, h: float) -> None:
+    """substep_kernel with the arm's gravity holding torque g6 at x[Q] given."""
     n = table.shape[1]
     has_arm = arm.shape[0] == 6
-    if has_arm:
-        _arm_gravity(arm, x[Q], dh, parent, pre, mass, com, q6, axes, frames, g6)
     k_arm = 0
     for j in range(n):
         q = x[Q, j]

@@ -13,22 +13,34 @@ kinematics/force.py), and act back on the joints as tau_ext = J^T F.
   normal by k_obj delta (no friction). Being massless, the slab sits where the forces along n
   balance: its mid-plane s solves f(s) = 0 with f monotonic, found by bisection. w is chosen
   so that the start posture squeezes each finger with `grip_N` (the thumb with twice that).
+
+The kernels write into the World's own buffers (`data`: frames; forces, J^T F) and keep the
+(q, qdot) they were evaluated at: an evaluation at the same state finds them there (the
+contacts at the end of a tick are the next tick's first sub-step's). The plant's gravity in a
+sub-step reads the Puma's frames from the same forward kinematics (the hand-arm's first six
+joints are the `puma560` chain, checked here), not from a second one.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
 
-from handarm.kinematics import tree
+from handarm.kinematics import models, tree
 from handarm.kinematics.contact import Plane
 from handarm.kinematics.models import Model
 from handarm.kinematics.models.salisbury import PALM_OFFSET
 
 from . import plant
 from .emulator_params import HeldObject
+
+# Rows of the contact kernels' scratch (World's `_work`): the fingertips' positions, the
+# palm's, the palm's y axis, a point's velocity, the fingertips' positions along that axis.
+_TIPS, _PALM, _AXIS, _VELOCITY, _ALONG = 0, 3, 4, 5, 6
+_WORK_ROWS = 7
 
 
 @dataclass
@@ -46,6 +58,12 @@ class World:
     def __init__(self, model: Model, plane: Plane | None, held: HeldObject | None) -> None:
         if model.name != "hand-arm":
             raise ValueError("the world needs the 15-joint hand-arm model")
+        puma = models.get("puma560")
+        if not (np.array_equal(model.arm, np.arange(6)) and np.array_equal(
+                model.parent[:6], puma.parent) and np.array_equal(model.dh[:6], puma.dh)
+                and np.array_equal(model.pre[:6], puma.pre)):
+            raise ValueError("the hand-arm's first six joints must be the puma560 chain (the "
+                             "plant's gravity reads their frames)")
         self.model = model
         self.data = model.make_data()
         self.has_plane = plane is not None
@@ -60,6 +78,9 @@ class World:
         self._flange = int(model.arm[-1])
         self._tips_F, self._palm_F = np.zeros((3, 3)), np.zeros(3)
         self._tau = np.zeros(model.n)
+        self._at = np.full((2, model.n), np.nan)  # the (q, qdot) the buffers hold; none yet
+        self._work = np.zeros((_WORK_ROWS, 3))
+        self._arm: plant.JointPlantParams | None = None  # the plant params checked last
         self.thickness = 0.0
         if held is not None:
             model.kinematics(model.q0, self.data)
@@ -75,7 +96,7 @@ class World:
                        self.palm_ancestor, self.palm_offset, self._flange, self.has_plane,
                        self.plane_point, self.plane_normal, self.plane_k, self.plane_c,
                        self.object_k, self.thickness, d.axes, d.frames, d.tips, self._tips_F,
-                       self._palm_F, self._tau)
+                       self._palm_F, self._tau, self._at, self._work)
 
     def palm_rotation(self) -> np.ndarray:
         """The palm frame's rotation (base frame) at the last evaluation."""
@@ -98,12 +119,22 @@ class World:
         compiled call: the contact torques re-evaluated at every sub-step without returning
         to Python (a Python callable per sub-step costs the 1 kHz loop more than the step).
         A non-finite tau_cmd raises ValueError, the state unchanged."""
-        dh, parent, pre = plant.PUMA_CHAIN
-        if not _step(params.table, params.arm, dh, parent, pre, params.link_mass,
-                     params.link_com, plant.no_spring(params.n), state.x,
+        self.check_plant(params)
+        if not _step(params.table, params.arm, params.link_mass, params.link_com,
+                     plant.no_spring(params.n), state.x,
                      np.ascontiguousarray(tau_cmd, dtype=float), float(dt), int(substeps),
                      *self._scene):
             raise ValueError("tau_cmd must be finite")
+
+    def check_plant(self, params: plant.JointPlantParams) -> None:
+        """ValueError unless `params` are a plant of this world's model: its joints, and the
+        Puma's (for gravity) the model's first six."""
+        if params is self._arm:
+            return
+        if params.names != self.model.joint_names or not np.array_equal(params.arm,
+                                                                         self.model.arm):
+            raise ValueError("the plant's joints must be the hand-arm model's")
+        self._arm = params
 
 
 @njit(cache=True)
@@ -127,10 +158,9 @@ def _slab_push(y: np.ndarray, s: float, half: float) -> float:
 
 
 @njit(cache=True)
-def _object_forces(tips: np.ndarray, n: np.ndarray, k: float, w: float,
-                   out: np.ndarray) -> None:
-    """The massless slab's contact forces on the fingertips (added to out)."""
-    y = np.empty(3)
+def _object_forces(tips: np.ndarray, n: np.ndarray, k: float, w: float, out: np.ndarray,
+                   y: np.ndarray) -> None:
+    """The massless slab's contact forces on the fingertips (added to out; y: work (3,))."""
     for i in range(3):
         y[i] = tips[i, 0] * n[0] + tips[i, 1] * n[1] + tips[i, 2] * n[2]
     half = 0.5 * w
@@ -169,8 +199,11 @@ def _add_jt_f(axes: np.ndarray, ancestor: np.ndarray, k: int, p: np.ndarray, F: 
 
 @njit(cache=True)
 def _point_velocity(axes: np.ndarray, ancestor: np.ndarray, k: int, p: np.ndarray,
-                    qdot: np.ndarray) -> np.ndarray:
-    v = np.zeros(3)
+                    qdot: np.ndarray, v: np.ndarray) -> None:
+    """v = J_p qdot for a point p on task point k's branch."""
+    v[0] = 0.0
+    v[1] = 0.0
+    v[2] = 0.0
     for j in range(axes.shape[0]):
         if ancestor[k, j]:
             zx, zy, zz = axes[j, 0, 2], axes[j, 1, 2], axes[j, 2, 2]
@@ -178,7 +211,6 @@ def _point_velocity(axes: np.ndarray, ancestor: np.ndarray, k: int, p: np.ndarra
             v[0] += (zy * rz - zz * ry) * qdot[j]
             v[1] += (zz * rx - zx * rz) * qdot[j]
             v[2] += (zx * ry - zy * rx) * qdot[j]
-    return v
 
 
 @njit(cache=True)
@@ -186,30 +218,40 @@ def _contacts(axes: np.ndarray, frames: np.ndarray, tips4: np.ndarray, ancestor:
               palm_ancestor: np.ndarray, palm_offset: np.ndarray, flange: int,
               qdot: np.ndarray, has_plane: bool, point: np.ndarray, normal: np.ndarray,
               k_plane: float, c_plane: float, k_object: float, thickness: float,
-              F_tips: np.ndarray, F_palm: np.ndarray, tau: np.ndarray) -> None:
-    tips = np.empty((3, 3))
+              F_tips: np.ndarray, F_palm: np.ndarray, tau: np.ndarray,
+              work: np.ndarray) -> None:
+    tips, palm, v = work[_TIPS:_TIPS + 3], work[_PALM], work[_VELOCITY]
     for i in range(3):
         for a in range(3):
             tips[i, a] = tips4[i, a, 3]
     F = frames[flange]
-    palm = np.empty(3)
     for a in range(3):
         palm[a] = (F[a, 0] * palm_offset[0, 3] + F[a, 1] * palm_offset[1, 3]
                    + F[a, 2] * palm_offset[2, 3] + F[a, 3])
     if has_plane:
         for i in range(3):
-            v = _point_velocity(axes, ancestor, i, tips[i], qdot)
+            _point_velocity(axes, ancestor, i, tips[i], qdot, v)
             _plane_force(tips[i], v, point, normal, k_plane, c_plane, F_tips[i])
-        v = _point_velocity(axes, palm_ancestor, 0, palm, qdot)
+        _point_velocity(axes, palm_ancestor, 0, palm, qdot, v)
         _plane_force(palm, v, point, normal, k_plane, c_plane, F_palm)
     if k_object > 0.0:
-        n = np.empty(3)
+        n = work[_AXIS]
         for a in range(3):
             n[a] = F[a, 1]  # the palm's y axis (palm_offset is a pure translation)
-        _object_forces(tips, n, k_object, thickness, F_tips)
+        _object_forces(tips, n, k_object, thickness, F_tips, work[_ALONG])
     for i in range(3):
         _add_jt_f(axes, ancestor, i, tips[i], F_tips[i], tau)
     _add_jt_f(axes, palm_ancestor, 0, palm, F_palm, tau)
+
+
+@njit(cache=True)
+def _holds(at: np.ndarray, q: np.ndarray, qdot: np.ndarray) -> bool:
+    """at == (q, qdot) bit for bit (the signs of zeros too; a NaN never holds)."""
+    for j in range(q.shape[0]):
+        for a, b in ((at[0, j], q[j]), (at[1, j], qdot[j])):
+            if a != b or (a == 0.0 and math.copysign(1.0, a) != math.copysign(1.0, b)):
+                return False
+    return True
 
 
 @njit(cache=True)
@@ -219,38 +261,45 @@ def _torque(q: np.ndarray, qdot: np.ndarray, dh: np.ndarray, parent: np.ndarray,
             flange: int, has_plane: bool, point: np.ndarray, normal: np.ndarray,
             k_plane: float, c_plane: float, k_object: float, thickness: float,
             axes: np.ndarray, frames: np.ndarray, tips: np.ndarray, F_tips: np.ndarray,
-            F_palm: np.ndarray, tau: np.ndarray) -> None:
-    """The frames at q, the contact forces, and tau = J^T F, into the buffers."""
+            F_palm: np.ndarray, tau: np.ndarray, at: np.ndarray, work: np.ndarray) -> None:
+    """The frames at q, the contact forces, and tau = J^T F, into the buffers (left as they
+    are if they hold (q, qdot) already: `at`)."""
+    if _holds(at, q, qdot):
+        return
     tree.forward(dh, parent, pre, tip_parent, tip_tool, q, axes, frames, tips)
     F_tips[:] = 0.0
     F_palm[:] = 0.0
     tau[:] = 0.0
     _contacts(axes, frames, tips, ancestor, palm_ancestor, palm_offset, flange, qdot,
               has_plane, point, normal, k_plane, c_plane, k_object, thickness, F_tips, F_palm,
-              tau)
+              tau, work)
+    at[0, :] = q
+    at[1, :] = qdot
 
 
 @njit(cache=True)
-def _step(table: np.ndarray, arm: np.ndarray, dh6: np.ndarray, parent6: np.ndarray,
-          pre6: np.ndarray, mass: np.ndarray, com: np.ndarray, spring: np.ndarray,
-          x: np.ndarray, tau_cmd: np.ndarray, dt: float, substeps: int, dh: np.ndarray,
-          parent: np.ndarray, pre: np.ndarray, tip_parent: np.ndarray, tip_tool: np.ndarray,
-          ancestor: np.ndarray, palm_ancestor: np.ndarray, palm_offset: np.ndarray,
-          flange: int, has_plane: bool, point: np.ndarray, normal: np.ndarray,
-          k_plane: float, c_plane: float, k_object: float, thickness: float,
-          axes: np.ndarray, frames: np.ndarray, tips: np.ndarray, F_tips: np.ndarray,
-          F_palm: np.ndarray, tau: np.ndarray) -> bool:
-    """The plant's tick (plant.step) with the world's J^T F as tau_ext at every sub-step."""
+def _step(table: np.ndarray, arm: np.ndarray, mass: np.ndarray, com: np.ndarray,
+          spring: np.ndarray, x: np.ndarray, tau_cmd: np.ndarray, dt: float, substeps: int,
+          dh: np.ndarray, parent: np.ndarray, pre: np.ndarray, tip_parent: np.ndarray,
+          tip_tool: np.ndarray, ancestor: np.ndarray, palm_ancestor: np.ndarray,
+          palm_offset: np.ndarray, flange: int, has_plane: bool, point: np.ndarray,
+          normal: np.ndarray, k_plane: float, c_plane: float, k_object: float,
+          thickness: float, axes: np.ndarray, frames: np.ndarray, tips: np.ndarray,
+          F_tips: np.ndarray, F_palm: np.ndarray, tau: np.ndarray, at: np.ndarray,
+          work: np.ndarray) -> bool:
+    """The plant's tick (plant.step) with the world's J^T F as tau_ext at every sub-step and
+    the arm's gravity from the world's frames."""
     if not plant.apply_command_kernel(table, x, tau_cmd):
         return False
-    q6, g6 = np.empty(6), np.empty(6)
-    axes6, frames6 = np.empty((6, 4, 4)), np.empty((6, 4, 4))
+    g6 = np.empty(6)
     h = dt / substeps
     for _ in range(substeps):
         _torque(x[plant.Q], x[plant.QD], dh, parent, pre, tip_parent, tip_tool, ancestor,
                 palm_ancestor, palm_offset, flange, has_plane, point, normal, k_plane,
-                c_plane, k_object, thickness, axes, frames, tips, F_tips, F_palm, tau)
-        plant.substep_kernel(table, arm, dh6, parent6, pre6, mass, com, spring, x, tau, h,
-                             q6, axes6, frames6, g6)
+                c_plane, k_object, thickness, axes, frames, tips, F_tips, F_palm, tau, at,
+                work)
+        if arm.shape[0] == 6:
+            plant.frames_gravity(mass, com, plant.GRAVITY, axes, frames, g6)
+        plant.joint_substep(table, arm, spring, x, tau, g6, h)
     plant.measure_kernel(table, x, dt)
     return True
