@@ -6,14 +6,16 @@ period in real time, or once per tick message in lockstep). Controllers (SPEC.md
 six joint processors), `hand_b` the opposed finger 3 (joints 12-14). Contact couples them,
 which is why the three run in one process by default.
 
-Per tick: each controller turns its set-points into (q_cmd, qdot_cmd); the joint processors'
-saturated PD laws (`plant.pd_torque`) give the motor torques; the plant integrates in
-`substeps` sub-steps with the contact torques J^T F of the world re-evaluated at each one
-(a stiff surface needs it); the sensors sample the contact forces.
+Per tick: each controller turns its set-points into (q_cmd, qdot_cmd) (`Controller.tick`,
+compiled); the joint processors' saturated PD laws (`plant.pd_torque`) give the motor torques;
+the plant integrates in `substeps` sub-steps with the contact torques J^T F of the world
+re-evaluated at each one (a stiff surface needs it); the sensors sample the contact forces.
+Without a fault the PD laws, the plant, the world and the sensors are one compiled call
+(`tick_kernel`); with one, the same kernels run one call at a time with the faults' hooks
+between them: the same numbers, bit for bit, either way.
 
 Faults (hardware_faults.py): `inject` a sensor or controller FaultSpec, `clear`, `frozen` (publish
-nothing for a frozen controller), `active_faults`. Without a fault the tick only checks a flag
-and a few `is None` (tens of ns).
+nothing for a frozen controller), `active_faults`. Without a fault the tick only checks a flag.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from handarm.kinematics import models
 from handarm.kinematics.contact import Plane
@@ -28,11 +31,11 @@ from handarm.protocol import messages as msg
 from handarm.protocol.fault_spec import FaultSpec, FaultSpecError
 
 from . import plant
-from .controller import Controller, ControllerConfig, servo_data
+from .controller import Q_CMD, QD_CMD, Controller, ControllerConfig, servo_data
 from .emulator_params import EmulatorParams
 from .hardware_faults import Faults
-from .sensors import ForceSensors, Reading
-from .world import World
+from .sensors import ForceSensors, Reading, saturate_kernel, sense_kernel
+from .world import World, step_kernel, torque_kernel
 
 # Each controller's joints as indices into the 15-joint arrays (protocol/messages.py's map).
 JOINTS = {c: np.arange(s.start, s.stop) for c, s in msg.CONTROLLER_SLICES.items()}
@@ -65,20 +68,35 @@ class Hardware:
         self.plant_params = plant.hand_arm_params()
         q0 = np.asarray(params.start, dtype=float) if params.start else self.model.q0
         self.state = plant.make_state(self.plant_params, q0)
-        data = servo_data([msg.CONTROLLER_SLICES[name] for name in JOINTS])
+        slices = [msg.CONTROLLER_SLICES[name] for name in JOINTS]
+        data = servo_data(slices)
         self.controllers = {name: Controller(controller_config(params, name), d)
                             for name, d in zip(JOINTS, data, strict=True)}
+        # each controller with its encoder reads (a view) and its joints
+        self._servos = [(name, self.controllers[name], self.state.x[plant.Q_MEAS, s], s)
+                        for name, s in zip(JOINTS, slices, strict=True)]
         self.world = World(self.model, plane if params.plane_contact else None,
                            params.object if params.held_object else None)
+        self.world.check_plant(self.plant_params)
         self.sensors = ForceSensors(params.sensors, params.tick_s)
         self.tick_count = 0
+        # the PD laws' commands: each controller's of its last tick (a hung one's stay)
         self._q_cmd = q0.copy()
         self._qd_cmd = np.zeros(15)
         self._tau = np.zeros(15)
-        self._contacts = self.world.contacts(self.state.q, self.state.qd)
         self._faults = Faults(params.tick_s, params.sensors,
                               {name: int(idx[0]) for name, idx in JOINTS.items()})
         self._faulty = False  # any fault active (or a glitched encoder read to restore)
+        pp, sp = self.plant_params, params.sensors
+        dh, parent, pre = plant.PUMA_CHAIN
+        # tick_kernel's arguments but the sample's (all fixed arrays, updated in place)
+        self._kernel_args = (
+            data[0].cmd, self._q_cmd, self._qd_cmd, pp.table, pp.arm, dh, parent, pre,
+            pp.link_mass, pp.link_com, bool(params.gravity_compensation),
+            plant.no_spring(pp.n), self.state.x, self._tau, float(params.tick_s),
+            int(params.substeps), *self.world.scene, self.sensors.bias, self.sensors.noise,
+            float(sp.saturation_N), float(sp.palm_saturation_N))
+        self._no_sample = (np.empty((3, 3)), np.empty(3), np.zeros(4, dtype=np.int64))
 
     def q_meas(self, controller: str) -> np.ndarray:
         """The controller's encoder positions (a new array: fancy indexing copies)."""
@@ -124,34 +142,84 @@ class Hardware:
     # ---------------------------------------------------------------- the tick
 
     def tick(self) -> TickResult:
-        p, s = self.params, self.state
-        f = self._faults if self._faulty else None
-        if f is not None:
-            f.begin_tick(self.tick_count)
-        for name, c in self.controllers.items():
-            if f is not None and name in f.hung:
+        if self._faulty:
+            return self._tick_with_faults()
+        for _, c, q_meas, _ in self._servos:
+            c.tick(q_meas)
+        k, sensors = self.tick_count, self.sensors
+        if sensors.due(k):
+            row = sensors.noise_row()
+            sample = np.empty((3, 3)), np.empty(3), np.zeros(4, dtype=np.int64)
+        else:
+            row, sample = -1, self._no_sample
+        if not tick_kernel(*self._kernel_args, row, *sample):
+            raise ValueError("tau_cmd must be finite")
+        reading = sensors.record(*sample) if row >= 0 else None
+        self.tick_count = k + 1
+        return TickResult(k, reading, *self.world.forces())
+
+    def _tick_with_faults(self) -> TickResult:
+        """`tick` one kernel at a time, the faults' hooks between them."""
+        p, s, f = self.params, self.state, self._faults
+        f.begin_tick(self.tick_count)
+        for name, c, q_meas, joints in self._servos:
+            if name in f.hung:
                 continue  # hung: its joints keep servoing its last command
-            idx = JOINTS[name]
-            q_cmd, qd_cmd = c.tick(s.q_meas[idx])
-            self._q_cmd[idx] = q_cmd
-            self._qd_cmd[idx] = qd_cmd
+            q_cmd, qd_cmd = c.tick(q_meas)
+            self._q_cmd[joints] = q_cmd
+            self._qd_cmd[joints] = qd_cmd
         plant.pd_torque(self.plant_params, s, self._q_cmd, self._qd_cmd,
                         p.gravity_compensation, out=self._tau)
-        if f is not None:
-            f.before_step(s.q_meas)
+        f.before_step(s.q_meas)
         self.world.step(self.plant_params, s, self._tau, p.tick_s, p.substeps)
-        if f is not None:
-            f.after_step(self.tick_count, s.q_meas)
-        self._contacts = self.world.contacts(s.q, s.qd)
+        f.after_step(self.tick_count, s.q_meas)
+        contacts = self.world.contacts(s.q, s.qd)
         reading = None
         if self.sensors.due(self.tick_count):
-            reading = self.sensors.read(self._contacts.tips, self._contacts.palm,
+            reading = self.sensors.read(contacts.tips, contacts.palm,
                                         self.world.data.tips[:, :3, :3],
-                                        self.world.palm_rotation(),
-                                        None if f is None else f.sensors)
-        result = TickResult(self.tick_count, reading, self._contacts.tips, self._contacts.palm)
-        if f is not None:
-            f.end_tick(self.tick_count)
-            self._faulty = f.busy()
+                                        self.world.palm_rotation(), f.sensors)
+        result = TickResult(self.tick_count, reading, contacts.tips, contacts.palm)
+        f.end_tick(self.tick_count)
+        self._faulty = f.busy()
         self.tick_count += 1
         return result
+
+
+@njit(cache=True)
+def tick_kernel(commands: np.ndarray, q_cmd: np.ndarray, qd_cmd: np.ndarray,
+                table: np.ndarray, arm: np.ndarray, dh6: np.ndarray, parent6: np.ndarray,
+                pre6: np.ndarray, mass: np.ndarray, com: np.ndarray, gcomp: bool,
+                spring: np.ndarray, x: np.ndarray, tau_cmd: np.ndarray, dt: float,
+                substeps: int, dh: np.ndarray, parent: np.ndarray, pre: np.ndarray,
+                tip_parent: np.ndarray, tip_tool: np.ndarray, ancestor: np.ndarray,
+                palm_ancestor: np.ndarray, palm_offset: np.ndarray, flange: int,
+                has_plane: bool, point: np.ndarray, normal: np.ndarray, k_plane: float,
+                c_plane: float, k_object: float, thickness: float, axes: np.ndarray,
+                frames: np.ndarray, tips: np.ndarray, F_tips: np.ndarray, F_palm: np.ndarray,
+                tau: np.ndarray, at: np.ndarray, work: np.ndarray, bias: np.ndarray,
+                noise: np.ndarray, saturation: float, palm_saturation: float, noise_row: int,
+                sample_tips: np.ndarray, sample_palm: np.ndarray,
+                saturated: np.ndarray) -> bool:
+    """The tick after the controllers': their commands (commands' Q_CMD, QD_CMD rows) to the
+    PD laws, the plant's sub-steps with the contacts, the contacts at the tick's end, and a
+    sensor sample with noise row `noise_row` (none if < 0). False (the plant untouched) for a
+    non-finite motor torque."""
+    q_cmd[:] = commands[Q_CMD]
+    qd_cmd[:] = commands[QD_CMD]
+    plant.pd_kernel(table, arm, dh6, parent6, pre6, mass, com, x, q_cmd, qd_cmd, gcomp,
+                    tau_cmd)
+    if not step_kernel(table, arm, mass, com, spring, x, tau_cmd, dt, substeps, dh, parent,
+                       pre, tip_parent, tip_tool, ancestor, palm_ancestor, palm_offset, flange,
+                       has_plane, point, normal, k_plane, c_plane, k_object, thickness, axes,
+                       frames, tips, F_tips, F_palm, tau, at, work):
+        return False
+    torque_kernel(x[plant.Q], x[plant.QD], dh, parent, pre, tip_parent, tip_tool, ancestor,
+                  palm_ancestor, palm_offset, flange, has_plane, point, normal, k_plane,
+                  c_plane, k_object, thickness, axes, frames, tips, F_tips, F_palm, tau, at,
+                  work)
+    if noise_row >= 0:
+        sense_kernel(F_tips, F_palm, tips[:, :3, :3], frames[flange][:3, :3], bias,
+                     noise[noise_row], sample_tips, sample_palm)
+        saturate_kernel(sample_tips, sample_palm, saturation, palm_saturation, saturated)
+    return True

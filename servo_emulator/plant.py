@@ -476,9 +476,9 @@ def _arm_gravity(arm: np.ndarray, q: np.ndarray, dh: np.ndarray, parent: np.ndar
 
 
 @njit(cache=True)
-def _pd_kernel(table: np.ndarray, arm: np.ndarray, dh: np.ndarray, parent: np.ndarray,
-               pre: np.ndarray, mass: np.ndarray, com: np.ndarray, x: np.ndarray,
-               q_cmd: np.ndarray, qd_cmd: np.ndarray, gcomp: bool, out: np.ndarray) -> None:
+def pd_kernel(table: np.ndarray, arm: np.ndarray, dh: np.ndarray, parent: np.ndarray,
+              pre: np.ndarray, mass: np.ndarray, com: np.ndarray, x: np.ndarray,
+              q_cmd: np.ndarray, qd_cmd: np.ndarray, gcomp: bool, out: np.ndarray) -> None:
     n = table.shape[1]
     for j in range(n):
         out[j] = (table[_KP, j] * (q_cmd[j] - x[Q_MEAS, j])
@@ -505,9 +505,9 @@ def pd_torque(params: JointPlantParams, state: PlantState, q_cmd: np.ndarray,
     if out is None:
         out = np.empty(params.n)
     dh, parent, pre = PUMA_CHAIN
-    _pd_kernel(params.table, params.arm, dh, parent, pre, params.link_mass, params.link_com,
-               state.x, np.ascontiguousarray(q_cmd, dtype=float),
-               np.ascontiguousarray(qd_cmd, dtype=float), bool(gravity_compensation), out)
+    pd_kernel(params.table, params.arm, dh, parent, pre, params.link_mass, params.link_com,
+              state.x, np.ascontiguousarray(q_cmd, dtype=float),
+              np.ascontiguousarray(qd_cmd, dtype=float), bool(gravity_compensation), out)
     return out
 
 

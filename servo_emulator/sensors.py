@@ -47,21 +47,29 @@ class ForceSensors:
         self.bias = np.asarray(params.bias_N, dtype=float)
         self.samples = 0
         self.last: Reading | None = None  # the newest reading (as returned, faults included)
-        self._noise = np.zeros((NOISE_BLOCK, 4, 3))
-        self._next = NOISE_BLOCK  # the next unused row of _noise
+        self.noise = np.zeros((NOISE_BLOCK, 4, 3))
+        self._next = NOISE_BLOCK  # the next unused row of noise
 
     def due(self, tick: int) -> bool:
         return tick % self.every == 0
 
-    def _draw(self) -> np.ndarray:
-        """This sample's (4, 3) noise: fingertips then palm, as drawn one sample at a time."""
+    def noise_row(self) -> int:
+        """The row of `noise` that holds the next sample's (4, 3) noise, fingertips then palm,
+        as drawn one sample at a time (NOISE_BLOCK samples are drawn at once); `record` takes
+        it."""
         if self._next == NOISE_BLOCK:
             if self.params.noise_N > 0:
-                self.rng.standard_normal(out=self._noise)
-                self._noise *= self.params.noise_N
+                self.rng.standard_normal(out=self.noise)
+                self.noise *= self.params.noise_N
             self._next = 0
+        return self._next
+
+    def record(self, tips: np.ndarray, palm: np.ndarray, saturated: np.ndarray) -> Reading:
+        """The sample of `noise_row`'s noise, read into these arrays: the newest reading."""
         self._next += 1
-        return self._noise[self._next - 1]
+        self.samples += 1
+        self.last = Reading(tips=tips, palm=palm, saturated=saturated, sample=self.samples)
+        return self.last
 
     def read(self, F_tips: np.ndarray, F_palm: np.ndarray, R_tips: np.ndarray,
              R_palm: np.ndarray, faults: SensorFaults | None = None) -> Reading:
@@ -69,22 +77,22 @@ class ForceSensors:
         `faults`: the injected sensor faults, if any."""
         p = self.params
         tips, palm = np.empty((3, 3)), np.empty(3)
-        _sense(F_tips, F_palm, R_tips, R_palm, self.bias, self._draw(), tips, palm)
+        sense_kernel(F_tips, F_palm, R_tips, R_palm, self.bias, self.noise[self.noise_row()],
+                     tips, palm)
         if faults is not None:
             faults.before_clip(tips, palm)
         saturated = np.zeros(4, dtype=np.int64)
-        _saturate(tips, palm, p.saturation_N, p.palm_saturation_N, saturated)
-        self.samples += 1
-        reading = Reading(tips=tips, palm=palm, saturated=saturated, sample=self.samples)
+        saturate_kernel(tips, palm, p.saturation_N, p.palm_saturation_N, saturated)
+        reading = self.record(tips, palm, saturated)
         if faults is not None:
             faults.after_clip(reading)
-        self.last = reading
         return reading
 
 
 @njit(cache=True)
-def _sense(F_tips: np.ndarray, F_palm: np.ndarray, R_tips: np.ndarray, R_palm: np.ndarray,
-           bias: np.ndarray, noise: np.ndarray, tips: np.ndarray, palm: np.ndarray) -> None:
+def sense_kernel(F_tips: np.ndarray, F_palm: np.ndarray, R_tips: np.ndarray,
+                 R_palm: np.ndarray, bias: np.ndarray, noise: np.ndarray, tips: np.ndarray,
+                 palm: np.ndarray) -> None:
     """tips[k] = R_k^T F_k + bias + noise[k]; palm likewise (noise[3])."""
     for a in range(3):
         for k in range(3):
@@ -95,8 +103,8 @@ def _sense(F_tips: np.ndarray, F_palm: np.ndarray, R_tips: np.ndarray, R_palm: n
 
 
 @njit(cache=True)
-def _saturate(tips: np.ndarray, palm: np.ndarray, limit: float, palm_limit: float,
-              saturated: np.ndarray) -> None:
+def saturate_kernel(tips: np.ndarray, palm: np.ndarray, limit: float, palm_limit: float,
+                    saturated: np.ndarray) -> None:
     """Flag (saturated[k] = 1) and clip to +-limit each sensor's axes, in place (a NaN stays
     NaN and flags nothing, as np.clip and a comparison do)."""
     for k in range(4):

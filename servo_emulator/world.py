@@ -80,7 +80,7 @@ class World:
         self._tau = np.zeros(model.n)
         self._at = np.full((2, model.n), np.nan)  # the (q, qdot) the buffers hold; none yet
         self._work = np.zeros((_WORK_ROWS, 3))
-        self._arm: plant.JointPlantParams | None = None  # the plant params checked last
+        self._checked: plant.JointPlantParams | None = None  # the plant params checked last
         self.thickness = 0.0
         if held is not None:
             model.kinematics(model.q0, self.data)
@@ -89,10 +89,10 @@ class World:
             gap = 0.5 * (y[0] + y[1]) - y[2]
             self.thickness = held.thickness if held.thickness is not None else \
                 gap + 3.0 * held.grip_N / held.stiffness
-        # the kernels' view of the world, fixed from here on: model arrays, contact
-        # parameters, buffers
+        # the kernels' view of the world, fixed from here on (torque_kernel's and
+        # step_kernel's trailing arguments): model arrays, contact parameters, buffers
         m, d = model, self.data
-        self._scene = (m.dh, m.parent, m.pre, m.tip_parent, m.tip_tool, m.ancestor,
+        self.scene = (m.dh, m.parent, m.pre, m.tip_parent, m.tip_tool, m.ancestor,
                        self.palm_ancestor, self.palm_offset, self._flange, self.has_plane,
                        self.plane_point, self.plane_normal, self.plane_k, self.plane_c,
                        self.object_k, self.thickness, d.axes, d.frames, d.tips, self._tips_F,
@@ -102,6 +102,11 @@ class World:
         """The palm frame's rotation (base frame) at the last evaluation."""
         return self.data.frames[int(self.model.arm[-1])][:3, :3]
 
+    def forces(self) -> tuple[np.ndarray, np.ndarray]:
+        """The fingertips' (3, 3) and the palm's contact forces of the last evaluation (new
+        arrays)."""
+        return self._tips_F.copy(), self._palm_F.copy()
+
     def contacts(self, q: np.ndarray, qdot: np.ndarray) -> Contacts:
         """Forces and J^T F at (q, qdot), in new arrays."""
         self.torque(q, qdot)
@@ -110,7 +115,7 @@ class World:
 
     def torque(self, q: np.ndarray, qdot: np.ndarray) -> np.ndarray:
         """J^T F at (q, qdot) into a reused buffer (a sub-step hook for plant.step)."""
-        _torque(q, qdot, *self._scene)
+        torque_kernel(q, qdot, *self.scene)
         return self._tau
 
     def step(self, params: plant.JointPlantParams, state: plant.PlantState,
@@ -120,21 +125,21 @@ class World:
         to Python (a Python callable per sub-step costs the 1 kHz loop more than the step).
         A non-finite tau_cmd raises ValueError, the state unchanged."""
         self.check_plant(params)
-        if not _step(params.table, params.arm, params.link_mass, params.link_com,
-                     plant.no_spring(params.n), state.x,
-                     np.ascontiguousarray(tau_cmd, dtype=float), float(dt), int(substeps),
-                     *self._scene):
+        if not step_kernel(params.table, params.arm, params.link_mass, params.link_com,
+                           plant.no_spring(params.n), state.x,
+                           np.ascontiguousarray(tau_cmd, dtype=float), float(dt),
+                           int(substeps), *self.scene):
             raise ValueError("tau_cmd must be finite")
 
     def check_plant(self, params: plant.JointPlantParams) -> None:
         """ValueError unless `params` are a plant of this world's model: its joints, and the
         Puma's (for gravity) the model's first six."""
-        if params is self._arm:
+        if params is self._checked:
             return
         if params.names != self.model.joint_names or not np.array_equal(params.arm,
                                                                          self.model.arm):
             raise ValueError("the plant's joints must be the hand-arm model's")
-        self._arm = params
+        self._checked = params
 
 
 @njit(cache=True)
@@ -255,13 +260,13 @@ def _holds(at: np.ndarray, q: np.ndarray, qdot: np.ndarray) -> bool:
 
 
 @njit(cache=True)
-def _torque(q: np.ndarray, qdot: np.ndarray, dh: np.ndarray, parent: np.ndarray,
-            pre: np.ndarray, tip_parent: np.ndarray, tip_tool: np.ndarray,
-            ancestor: np.ndarray, palm_ancestor: np.ndarray, palm_offset: np.ndarray,
-            flange: int, has_plane: bool, point: np.ndarray, normal: np.ndarray,
-            k_plane: float, c_plane: float, k_object: float, thickness: float,
-            axes: np.ndarray, frames: np.ndarray, tips: np.ndarray, F_tips: np.ndarray,
-            F_palm: np.ndarray, tau: np.ndarray, at: np.ndarray, work: np.ndarray) -> None:
+def torque_kernel(q: np.ndarray, qdot: np.ndarray, dh: np.ndarray, parent: np.ndarray,
+                  pre: np.ndarray, tip_parent: np.ndarray, tip_tool: np.ndarray,
+                  ancestor: np.ndarray, palm_ancestor: np.ndarray, palm_offset: np.ndarray,
+                  flange: int, has_plane: bool, point: np.ndarray, normal: np.ndarray,
+                  k_plane: float, c_plane: float, k_object: float, thickness: float,
+                  axes: np.ndarray, frames: np.ndarray, tips: np.ndarray, F_tips: np.ndarray,
+                  F_palm: np.ndarray, tau: np.ndarray, at: np.ndarray, work: np.ndarray) -> None:
     """The frames at q, the contact forces, and tau = J^T F, into the buffers (left as they
     are if they hold (q, qdot) already: `at`)."""
     if _holds(at, q, qdot):
@@ -278,15 +283,15 @@ def _torque(q: np.ndarray, qdot: np.ndarray, dh: np.ndarray, parent: np.ndarray,
 
 
 @njit(cache=True)
-def _step(table: np.ndarray, arm: np.ndarray, mass: np.ndarray, com: np.ndarray,
-          spring: np.ndarray, x: np.ndarray, tau_cmd: np.ndarray, dt: float, substeps: int,
-          dh: np.ndarray, parent: np.ndarray, pre: np.ndarray, tip_parent: np.ndarray,
-          tip_tool: np.ndarray, ancestor: np.ndarray, palm_ancestor: np.ndarray,
-          palm_offset: np.ndarray, flange: int, has_plane: bool, point: np.ndarray,
-          normal: np.ndarray, k_plane: float, c_plane: float, k_object: float,
-          thickness: float, axes: np.ndarray, frames: np.ndarray, tips: np.ndarray,
-          F_tips: np.ndarray, F_palm: np.ndarray, tau: np.ndarray, at: np.ndarray,
-          work: np.ndarray) -> bool:
+def step_kernel(table: np.ndarray, arm: np.ndarray, mass: np.ndarray, com: np.ndarray,
+                spring: np.ndarray, x: np.ndarray, tau_cmd: np.ndarray, dt: float, substeps: int,
+                dh: np.ndarray, parent: np.ndarray, pre: np.ndarray, tip_parent: np.ndarray,
+                tip_tool: np.ndarray, ancestor: np.ndarray, palm_ancestor: np.ndarray,
+                palm_offset: np.ndarray, flange: int, has_plane: bool, point: np.ndarray,
+                normal: np.ndarray, k_plane: float, c_plane: float, k_object: float,
+                thickness: float, axes: np.ndarray, frames: np.ndarray, tips: np.ndarray,
+                F_tips: np.ndarray, F_palm: np.ndarray, tau: np.ndarray, at: np.ndarray,
+                work: np.ndarray) -> bool:
     """The plant's tick (plant.step) with the world's J^T F as tau_ext at every sub-step and
     the arm's gravity from the world's frames."""
     if not plant.apply_command_kernel(table, x, tau_cmd):
@@ -294,10 +299,10 @@ def _step(table: np.ndarray, arm: np.ndarray, mass: np.ndarray, com: np.ndarray,
     g6 = np.empty(6)
     h = dt / substeps
     for _ in range(substeps):
-        _torque(x[plant.Q], x[plant.QD], dh, parent, pre, tip_parent, tip_tool, ancestor,
-                palm_ancestor, palm_offset, flange, has_plane, point, normal, k_plane,
-                c_plane, k_object, thickness, axes, frames, tips, F_tips, F_palm, tau, at,
-                work)
+        torque_kernel(x[plant.Q], x[plant.QD], dh, parent, pre, tip_parent, tip_tool,
+                      ancestor, palm_ancestor, palm_offset, flange, has_plane, point, normal,
+                      k_plane, c_plane, k_object, thickness, axes, frames, tips, F_tips,
+                      F_palm, tau, at, work)
         if arm.shape[0] == 6:
             plant.frames_gravity(mass, com, plant.GRAVITY, axes, frames, g6)
         plant.joint_substep(table, arm, spring, x, tau, g6, h)
