@@ -143,12 +143,16 @@ class World:
 
 
 @njit(cache=True)
-def _plane_force(p: np.ndarray, v: np.ndarray, point: np.ndarray, normal: np.ndarray,
-                 k: float, c: float, out: np.ndarray) -> None:
+def _plane_force(axes: np.ndarray, ancestor: np.ndarray, k_point: int, p: np.ndarray,
+                 qdot: np.ndarray, point: np.ndarray, normal: np.ndarray, k: float, c: float,
+                 v: np.ndarray, out: np.ndarray) -> None:
+    """The plane's push on point p of task point k_point's branch, added to out (its velocity,
+    into v, only for a point inside the plane)."""
     depth = -(normal[0] * (p[0] - point[0]) + normal[1] * (p[1] - point[1])
               + normal[2] * (p[2] - point[2]))
-    if depth <= 0.0:
+    if not depth > 0.0:
         return
+    _point_velocity(axes, ancestor, k_point, p, qdot, v)
     magnitude = k * depth - c * (normal[0] * v[0] + normal[1] * v[1] + normal[2] * v[2])
     if magnitude > 0.0:
         for i in range(3):
@@ -193,7 +197,11 @@ def _object_forces(tips: np.ndarray, n: np.ndarray, k: float, w: float, out: np.
 @njit(cache=True)
 def _add_jt_f(axes: np.ndarray, ancestor: np.ndarray, k: int, p: np.ndarray, F: np.ndarray,
               tau: np.ndarray) -> None:
-    """tau += J_p^T F for a point p on task point k's branch: (z_j x (p - o_j)) . F."""
+    """tau += J_p^T F for a point p on task point k's branch: (z_j x (p - o_j)) . F (nothing
+    for F = 0: each term would add a zero to a sum that started at +0.0 and so is never -0.0,
+    leaving every bit as it was)."""
+    if F[0] == 0.0 and F[1] == 0.0 and F[2] == 0.0:
+        return
     for j in range(axes.shape[0]):
         if ancestor[k, j]:
             zx, zy, zz = axes[j, 0, 2], axes[j, 1, 2], axes[j, 2, 2]
@@ -235,10 +243,10 @@ def _contacts(axes: np.ndarray, frames: np.ndarray, tips4: np.ndarray, ancestor:
                    + F[a, 2] * palm_offset[2, 3] + F[a, 3])
     if has_plane:
         for i in range(3):
-            _point_velocity(axes, ancestor, i, tips[i], qdot, v)
-            _plane_force(tips[i], v, point, normal, k_plane, c_plane, F_tips[i])
-        _point_velocity(axes, palm_ancestor, 0, palm, qdot, v)
-        _plane_force(palm, v, point, normal, k_plane, c_plane, F_palm)
+            _plane_force(axes, ancestor, i, tips[i], qdot, point, normal, k_plane, c_plane, v,
+                         F_tips[i])
+        _plane_force(axes, palm_ancestor, 0, palm, qdot, point, normal, k_plane, c_plane, v,
+                     F_palm)
     if k_object > 0.0:
         n = work[_AXIS]
         for a in range(3):
