@@ -51,6 +51,7 @@ from handarm.runtime import realtime
 from handarm.runtime.signals import StopFlag
 from handarm.runtime.ticker import run_ticks
 
+from .controller import STANDSTILL_WINDOW
 from .hardware import JOINTS, Hardware, TickResult
 
 SENDER = ROLE = "emulator"
@@ -113,9 +114,23 @@ class TruthBlock:
 
 
 def warm_up(cfg: Config) -> None:
-    """Compile (or load from numba's cache) the plant's and the world's kernels: a scratch
-    tick before going live, or the first tick (the heartbeat's) stalled the loop."""
-    Hardware(cfg.emulator, cfg.world.plane).tick()
+    """Compile (or load from numba's cache) every kernel the loop may call, before going live
+    (a kernel first called in the loop stalls it: the first tick, the heartbeat's, did): a
+    scratch hardware through a tick, a set-point, an estop, a tick with a fault (its kernels
+    one call at a time), standstill and a reset."""
+    hw = Hardware(cfg.emulator, cfg.world.plane)
+    hw.tick()
+    for c, ctrl in hw.controllers.items():
+        hw.setpoint(c, {"epoch": 0, "seq": 1, "q": ctrl.hold_q.copy(),
+                        "qdot": np.zeros(len(ctrl.hold_q)), "origin_ns": 0}, 0)
+        hw.command(c, "estop")
+    hw.inject(FaultSpec(kind="sensor", action="nan", sensor="all", count=1))
+    for _ in range(STANDSTILL_WINDOW * 10):
+        hw.tick()
+        if all(ctrl.standstill for ctrl in hw.controllers.values()):
+            break
+    for c in hw.controllers:
+        hw.command(c, "reset")
 
 
 class Emulator:

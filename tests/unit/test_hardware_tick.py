@@ -9,16 +9,25 @@ PD command, the controllers' state and the tick's result must have the same byte
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import math
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 from emulator_reference import ReferenceHardware
+from numba.core.dispatcher import Dispatcher
 
+from handarm import config
 from handarm.kinematics import models
 from handarm.kinematics.contact import Plane
 from handarm.protocol.fault_spec import FaultSpec
+from handarm.servo_emulator import controller, hardware, plant, process, sensors, world
 from handarm.servo_emulator.emulator_params import EmulatorParams
 from handarm.servo_emulator.hardware import JOINTS, Hardware, TickResult
 
@@ -40,6 +49,7 @@ FAULTS = {
 }
 SILENT = 1200  # the Puma gets no set-point from here for its watchdog and 30 ticks
 ESTOP_HAND_B = 1800
+Machine = Hardware | ReferenceHardware
 
 
 def touching_plane() -> Plane:
@@ -106,7 +116,7 @@ def result_bits(r: TickResult) -> tuple:
     return r.tick, bits(r.tips, r.palm), reading
 
 
-def controller_view(hw: Hardware | ReferenceHardware) -> list:
+def controller_view(hw: Machine) -> list:
     out = []
     for c in hw.controllers.values():
         k = c.counters
@@ -118,35 +128,80 @@ def controller_view(hw: Hardware | ReferenceHardware) -> list:
     return out
 
 
+def run(params: EmulatorParams, *machines: Machine) -> Iterator[tuple[int, list[TickResult]]]:
+    """The scenario's TICKS ticks on every machine, the same calls on each (the last one's
+    state drives it: modes, standstill, held positions); yields each tick's results. Every
+    call must get the same answer from every machine."""
+    drive = Driver(round(params.setpoint_period_s / params.tick_s),
+                   round(params.watchdog_s / params.tick_s))
+    lead = machines[-1]
+    for k in range(TICKS):
+        for spec in FAULTS.get(k, []):
+            assert len({m.inject(spec) for m in machines}) == 1
+        modes = {c: x.mode for c, x in lead.controllers.items()}
+        standstill = {c: x.standstill for c, x in lead.controllers.items()}
+        for c, name in drive.commands(k, standstill, modes):
+            assert len({m.command(c, name) for m in machines}) == 1
+        hold = {c: x.hold_q.copy() for c, x in lead.controllers.items()}
+        for c, sp in drive.setpoints(k, hold, modes).items():
+            assert len({m.setpoint(c, sp, 0) for m in machines}) == 1, (k, c)
+        yield k, [m.tick() for m in machines]
+
+
 @pytest.mark.parametrize("period_s, watchdog_s", [(0.001, 0.02), (0.028, 0.1)])
 def test_the_compiled_tick_gives_the_reference_bits(period_s: float, watchdog_s: float) -> None:
     params = EmulatorParams(setpoint_period_s=period_s, watchdog_s=watchdog_s,
                             setpoint_max_age_s=0.0)
     hw, ref = Hardware(params, touching_plane()), ReferenceHardware(params, touching_plane())
-    drive = Driver(round(period_s / params.tick_s), round(watchdog_s / params.tick_s))
     seen = {"SAFE_HOLD": 0, "standstill": 0, "touch": 0, "reset": 0, "applied": 0}  # ticks
-    for k in range(TICKS):
-        for spec in FAULTS.get(k, []):
-            assert hw.inject(spec) == ref.inject(spec)
-        modes = {c: x.mode for c, x in ref.controllers.items()}
-        standstill = {c: x.standstill for c, x in ref.controllers.items()}
-        for c, name in drive.commands(k, standstill, modes):
-            assert hw.command(c, name) == ref.command(c, name)
-            seen["reset"] += name == "reset"
-        hold = {c: x.hold_q for c, x in ref.controllers.items()}
-        for c, sp in drive.setpoints(k, hold, modes).items():
-            outcome = ref.setpoint(c, sp, 0)
-            assert hw.setpoint(c, sp, 0) == outcome, (k, c)
-            seen["applied"] += outcome == "applied"
-        got, want = hw.tick(), ref.tick()
+    for k, (got, want) in run(params, hw, ref):
         assert result_bits(got) == result_bits(want), k
         assert bits(hw.state.x, hw._q_cmd) == bits(ref.state.x, ref._q_cmd), k
         assert controller_view(hw) == controller_view(ref), k
         assert [hw.frozen(c) for c in JOINTS] == [ref.frozen(c) for c in JOINTS]
-        seen["SAFE_HOLD"] += "SAFE_HOLD" in modes.values()
-        seen["standstill"] += any(modes[c] == "SAFE_HOLD" and standstill[c] for c in JOINTS)
+        ctrls = ref.controllers.values()
+        seen["SAFE_HOLD"] += any(c.mode == "SAFE_HOLD" for c in ctrls)
+        seen["standstill"] += any(c.mode == "SAFE_HOLD" and c.standstill for c in ctrls)
         seen["touch"] += bool(np.abs(want.tips).max() > 0.1)
+    k = ref.controllers["puma"].counters
     # the scenario did what it is for
-    assert seen["applied"] > 3 * TICKS / drive.period * 0.8
-    assert seen["reset"] >= 2 and seen["SAFE_HOLD"] > 100 and seen["standstill"] > 0
-    assert seen["touch"] > TICKS * 0.9
+    assert k.applied > TICKS / round(period_s / params.tick_s) * 0.8
+    assert sum(c.counters.applied for c in ref.controllers.values()) > 3 * k.applied * 0.9
+    assert seen["SAFE_HOLD"] > 100 and seen["standstill"] > 0
+    assert all(c.fault == "none" for c in ref.controllers.values())  # reset after each trip
+    assert k.missed_periods > 0 and seen["touch"] > TICKS * 0.9
+
+
+def compiled() -> dict[str, int]:
+    """The number of compiled signatures of every kernel of the emulated hardware."""
+    out = {}
+    for module in (controller, plant, world, sensors, hardware):
+        for name, f in vars(module).items():
+            if isinstance(f, Dispatcher):
+                out[f"{module.__name__}.{name}"] = len(f.signatures)
+    return out
+
+
+def compiled_in_the_scenario() -> dict[str, int]:
+    """The kernels' signatures compiled by the scenario after `process.warm_up` (with the
+    default configuration but the set-points' age check), in this process."""
+    cfg = config.load()
+    process.warm_up(cfg)
+    before = compiled()
+    params = dataclasses.replace(cfg.emulator, setpoint_max_age_s=0.0)
+    for _ in run(params, Hardware(params, touching_plane())):
+        pass
+    return {name: n - before.get(name, 0) for name, n in compiled().items()
+            if n != before.get(name, 0)}
+
+
+def test_the_warm_up_compiles_every_kernel_the_loop_calls() -> None:
+    """A kernel first called in the live loop would stall it: after `process.warm_up`, the
+    scenario (set-points, commands, faults, resets: the test above) compiles nothing more. In
+    a process of its own (this one has compiled them all)."""
+    code = ("import json, test_hardware_tick as t; "
+            "print(json.dumps(t.compiled_in_the_scenario()))")
+    out = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).parent,
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout.splitlines()[-1]) == {}
