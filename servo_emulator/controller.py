@@ -36,6 +36,7 @@ sender's sequence, the counters and the change flag, which the tick reports as e
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -128,8 +129,14 @@ CMD_ROWS = 6
 # applied, standstill (0/1), the latched fault (FAULTS) and the tick it latched at (0: none).
 MODE, TICK, SETPOINT_TICK, STANDSTILL, FAULT, FAULT_TICK = range(6)
 INT_FIELDS = 6
-# Rows of a controller's limits (the kernels' view of its ControllerConfig).
+# Rows of a controller's limits (the kernels' view of its ControllerConfig): the servo tick's
+# and the set-point check's (the joint limits, the velocity limits, the tolerance of a
+# bumpless start: resume_counts encoder counts).
 LOWER, UPPER, DECEL = range(3)
+QDOT_MAX, RESUME = 2, 3
+# check_setpoint's verdicts: applicable, or the counter of the refusal.
+VERDICTS = ("applied", "rejected_invalid", "rejected_mode", "rejected_limits")
+APPLICABLE, INVALID, WRONG_MODE, BEYOND_LIMITS = range(4)
 # What `servo_tick` reports (bits): the status changed; a set-point period went by without one.
 CHANGED, MISSED = 1, 2
 
@@ -174,6 +181,10 @@ class Controller:
         limits.setflags(write=False)
         self._limits = limits
         self._timing = (config.tick_s, config.period_ticks, config.watchdog_ticks)
+        setpoint_limits = np.stack([config.qlim[0], config.qlim[1], config.qdot_max,
+                                    config.resume_counts * config.resolution]).astype(float)
+        setpoint_limits.setflags(write=False)
+        self._setpoint_limits = setpoint_limits
         self._cmd, self._history, self._ints, self._lo = data.cmd, data.history, data.ints, \
             data.lo
         cols = slice(data.lo, data.lo + n)
@@ -235,21 +246,24 @@ class Controller:
             c.rejected_stale += 1
             return "rejected_stale"
         q, qdot = np.asarray(sp["q"], dtype=float), np.asarray(sp["qdot"], dtype=float)
-        if q.shape != (self.config.n,) or qdot.shape != (self.config.n,) or not (
-                np.all(np.isfinite(q)) and np.all(np.isfinite(qdot))):
+        n = self.config.n
+        if q.shape != (n,) or qdot.shape != (n,):
             c.rejected_invalid += 1
             return "rejected_invalid"
         mode = self._ints[MODE]
-        if mode != READY and mode != RUNNING:
-            c.rejected_mode += 1
-            return "rejected_mode"
-        if mode == READY and np.any(
-                np.abs(q - self._hold_q) > self.config.resume_counts * self.config.resolution):
-            c.rejected_mode += 1
-            return "rejected_mode"
-        if not self._within_limits(q, qdot):
-            c.rejected_limits += 1
-            return "rejected_limits"
+        # the jump is checked from the previous set-point over the ticks since it (at least a
+        # period), or from the held position over a period
+        previous = self._hold_q if self.last_setpoint_q is None or mode == READY \
+            else self.last_setpoint_q
+        ticks = max(self.tick_count - self.last_setpoint_tick, self.config.period_ticks) \
+            if mode == RUNNING else self.config.period_ticks
+        verdict = check_setpoint(self._setpoint_limits, self.config.tick_s,
+                                 self.config.jump_margin, q, qdot, mode, self._hold_q,
+                                 previous, ticks)
+        if verdict:
+            outcome = VERDICTS[verdict]
+            setattr(c, outcome, getattr(c, outcome) + 1)
+            return outcome
         self.last_epoch, self.last_seq = epoch, seq
         self._ints[SETPOINT_TICK] = self._ints[TICK]
         self.last_setpoint_q = q
@@ -260,20 +274,6 @@ class Controller:
             self._set_mode(RUNNING)
         c.applied += 1
         return "applied"
-
-    def _within_limits(self, q: np.ndarray, qdot: np.ndarray) -> bool:
-        cfg = self.config
-        if np.any(q < cfg.qlim[0]) or np.any(q > cfg.qlim[1]):
-            return False
-        if np.any(np.abs(qdot) > cfg.qdot_max):
-            return False
-        mode = self._ints[MODE]
-        previous = self._hold_q if self.last_setpoint_q is None or mode == READY \
-            else self.last_setpoint_q
-        ticks = max(self.tick_count - self.last_setpoint_tick, cfg.period_ticks) \
-            if mode == RUNNING else cfg.period_ticks
-        step_max = cfg.qdot_max * ticks * cfg.tick_s * cfg.jump_margin
-        return bool(np.all(np.abs(q - previous) <= step_max))
 
     def command(self, name: str, q_meas: np.ndarray) -> bool:
         """An explicit command; returns whether it was accepted."""
@@ -327,7 +327,33 @@ class Controller:
         return changed
 
 
-# ---------------------------------------------------------------- the compiled tick
+# ---------------------------------------------------------------- the compiled checks and tick
+
+@njit(cache=True)
+def check_setpoint(limits: np.ndarray, tick_s: float, jump_margin: float, q: np.ndarray,
+                   qdot: np.ndarray, mode: int, hold_q: np.ndarray, previous: np.ndarray,
+                   ticks: int) -> int:
+    """A set-point's verdict (VERDICTS), in the order of the rules: finite, in READY or
+    RUNNING, bumpless in READY (within RESUME of hold_q), inside the joint limits, the
+    velocity feed-forward and the jump from `previous` in `ticks` ticks within the velocity
+    limits (times jump_margin)."""
+    n = q.shape[0]
+    for j in range(n):
+        if not (math.isfinite(q[j]) and math.isfinite(qdot[j])):
+            return INVALID
+    if mode != READY and mode != RUNNING:
+        return WRONG_MODE
+    if mode == READY:
+        for j in range(n):
+            if abs(q[j] - hold_q[j]) > limits[RESUME, j]:
+                return WRONG_MODE
+    for j in range(n):
+        vmax = limits[QDOT_MAX, j]
+        if (q[j] < limits[LOWER, j] or q[j] > limits[UPPER, j] or abs(qdot[j]) > vmax
+                or not abs(q[j] - previous[j]) <= vmax * ticks * tick_s * jump_margin):
+            return BEYOND_LIMITS
+    return APPLICABLE
+
 
 @njit(cache=True)
 def _clip(x: float, lower: float, upper: float) -> float:
