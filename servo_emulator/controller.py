@@ -43,6 +43,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from .emulator_params import check_timing
+
 MODES = ("INIT", "READY", "RUNNING", "SAFE_HOLD")
 INIT, READY, RUNNING, SAFE_HOLD = range(4)
 FAULTS = ("none", "watchdog", "estop")
@@ -50,27 +52,6 @@ NO_FAULT, WATCHDOG, ESTOP = range(3)
 STANDSTILL_RAD_S = 0.01
 STANDSTILL_WINDOW = 20  # ticks: the speed check spans them (one encoder count per tick would
 # read 0.02 rad/s on the Puma; over 20 ticks two counts read 2e-3 rad/s)
-WATCHDOG_MIN_S, WATCHDOG_MAX_S = 0.002, 0.2
-
-
-def check_timing(owner: str, tick_s: float, setpoint_period_s: float, watchdog_s: float,
-                 max_age_s: float) -> None:
-    """ValueError naming `owner` unless the timing can work: a whole number of ticks per
-    set-point period, a watchdog of 2-200 ms (never off) and of at least two periods."""
-    if not tick_s > 0:
-        raise ValueError(f"{owner}: tick_s must be > 0")
-    period_ticks = round(setpoint_period_s / tick_s)
-    if period_ticks < 1 or abs(period_ticks * tick_s - setpoint_period_s) > 1e-9:
-        raise ValueError(f"{owner}: setpoint_period_s must be a whole number of servo ticks "
-                         f"({tick_s * 1e3:g} ms)")
-    if not WATCHDOG_MIN_S - 1e-12 <= watchdog_s <= WATCHDOG_MAX_S + 1e-12:
-        raise ValueError(f"{owner}: watchdog_s must be within 2-200 ms (it can never be off), "
-                         f"got {watchdog_s * 1e3:g} ms")
-    if round(watchdog_s / tick_s) < 2 * period_ticks:
-        raise ValueError(f"{owner}: the watchdog must be at least two set-point periods "
-                         f"({2 * setpoint_period_s * 1e3:g} ms)")
-    if max_age_s < 0:
-        raise ValueError(f"{owner}: max_age_s must be >= 0")
 
 
 @dataclass(frozen=True)

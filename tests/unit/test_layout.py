@@ -132,7 +132,7 @@ PROCESSES = {
     ("board", "servo_comm"): ("matplotlib", "handarm.sim"),
     ("board", "force_acq"): ("matplotlib", "handarm.sim"),
     ("emulator",): ("matplotlib", "handarm.sim"),
-    ("record",): ("matplotlib", "handarm.sim"),
+    ("record",): ("matplotlib", "handarm.sim", "numba"),
     ("router",): ("matplotlib", "handarm.sim", "numba"),
     ("relay",): ("matplotlib", "handarm.sim"),
     ("ctl",): ("matplotlib", "handarm.sim", "numba", "handarm.servo_emulator"),
