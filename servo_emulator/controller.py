@@ -20,6 +20,8 @@ are protocol/SPEC.md's "Controller state machine" and "Reset handshake":
   it, until the next one, the command extrapolates the last set-point's velocity;
 - watchdog: `watchdog_ticks` ticks after the last accepted set-point without a new one, the
   controller latches fault "watchdog" and enters SAFE_HOLD; "estop" does the same at once;
+- the joints' integrators (plant.py, "Servo law") act only in READY and RUNNING: INIT and
+  SAFE_HOLD clear them, so a reset starts from the PD alone at the measured position;
 - SAFE_HOLD: the command velocity decelerates at no more than `decel_limit` per joint to zero,
   then, once the measured speed is below 0.01 rad/s on every joint (standstill, measured over
   20 ticks so that encoder quantisation does not mask it), the
@@ -102,10 +104,12 @@ class Counters:
     missed_periods: int = 0
 
 
-# Rows of ServoData.cmd: the command the joints' PD laws track, the held position, and the
-# segment towards the newest set-point (its start: the command when it came; goal; velocity).
-Q_CMD, QD_CMD, HOLD, SEG_START, SEG_GOAL, SEG_VFF = range(6)
-CMD_ROWS = 6
+# Rows of ServoData.cmd: the command the joints' servo laws track, the held position, the
+# segment towards the newest set-point (its start: the command when it came; goal; velocity),
+# and the joint processors' integrator (plant.pd_kernel's state, N m) with its enable (1.0 in
+# READY and RUNNING, 0.0 otherwise: the law clears the integrator).
+Q_CMD, QD_CMD, HOLD, SEG_START, SEG_GOAL, SEG_VFF, INTEGRAL, INTEGRATE = range(8)
+CMD_ROWS = 8
 # Fields of ServoData.ints: the mode (MODES), the ticks done, the tick of the last set-point
 # applied, standstill (0/1), the latched fault (FAULTS) and the tick it latched at (0: none).
 MODE, TICK, SETPOINT_TICK, STANDSTILL, FAULT, FAULT_TICK = range(6)
@@ -464,5 +468,8 @@ def servo_tick(limits: np.ndarray, tick_s: float, period_ticks: int, watchdog_ti
             _follow(cmd, lo, n, since + 1, tick_s, period_ticks)
     if ints[MODE] == SAFE_HOLD and _decelerate(limits, cmd, history, ints, lo, q_meas, tick_s):
         events |= CHANGED
+    integrate = 1.0 if ints[MODE] == READY or ints[MODE] == RUNNING else 0.0
+    for j in range(lo, lo + n):
+        cmd[INTEGRATE, j] = integrate
     ints[TICK] = tick + 1
     return events

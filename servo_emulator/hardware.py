@@ -7,7 +7,8 @@ six joint processors), `hand_b` the opposed finger 3 (joints 12-14). Contact cou
 which is why the three run in one process by default.
 
 Per tick: each controller turns its set-points into (q_cmd, qdot_cmd) (`Controller.tick`,
-compiled); the joint processors' saturated PD laws (`plant.pd_torque`) give the motor torques;
+compiled); the joint processors' servo laws (`plant.pd_torque`: PD, friction and gravity
+feed-forward, an integrator at rest) give the motor torques;
 the plant integrates in `substeps` sub-steps with the contact torques J^T F of the world
 re-evaluated at each one (a stiff surface needs it); the sensors sample the contact forces.
 Without a fault the PD laws, the plant, the world and the sensors are one compiled call
@@ -31,7 +32,15 @@ from handarm.protocol import messages as msg
 from handarm.protocol.fault_spec import FaultSpec, FaultSpecError
 
 from . import plant
-from .controller import Q_CMD, QD_CMD, Controller, ControllerConfig, servo_data
+from .controller import (
+    INTEGRAL,
+    INTEGRATE,
+    Q_CMD,
+    QD_CMD,
+    Controller,
+    ControllerConfig,
+    servo_data,
+)
 from .emulator_params import EmulatorParams
 from .hardware_faults import Faults
 from .sensors import ForceSensors, Reading, saturate_kernel, sense_kernel
@@ -168,8 +177,10 @@ class Hardware:
             q_cmd, qd_cmd = c.tick(q_meas)
             self._q_cmd[joints] = q_cmd
             self._qd_cmd[joints] = qd_cmd
+        cmd = self._kernel_args[0]
         plant.pd_torque(self.plant_params, s, self._q_cmd, self._qd_cmd,
-                        p.gravity_compensation, out=self._tau)
+                        p.gravity_compensation, out=self._tau, integral=cmd[INTEGRAL],
+                        enable=cmd[INTEGRATE], dt=p.tick_s)
         f.before_step(s.q_meas)
         self.world.step(self.plant_params, s, self._tau, p.tick_s, p.substeps)
         f.after_step(self.tick_count, s.q_meas)
@@ -201,14 +212,14 @@ def tick_kernel(commands: np.ndarray, q_cmd: np.ndarray, qd_cmd: np.ndarray,
                 noise: np.ndarray, saturation: float, palm_saturation: float, noise_row: int,
                 sample_tips: np.ndarray, sample_palm: np.ndarray,
                 saturated: np.ndarray) -> bool:
-    """The tick after the controllers': their commands (commands' Q_CMD, QD_CMD rows) to the
-    PD laws, the plant's sub-steps with the contacts, the contacts at the tick's end, and a
-    sensor sample with noise row `noise_row` (none if < 0). False (the plant untouched) for a
-    non-finite motor torque."""
+    """The tick after the controllers': their commands (commands' Q_CMD, QD_CMD rows) and
+    integrators (INTEGRAL, INTEGRATE) to the servo laws, the plant's sub-steps with the
+    contacts, the contacts at the tick's end, and a sensor sample with noise row `noise_row`
+    (none if < 0). False (the plant untouched) for a non-finite motor torque."""
     q_cmd[:] = commands[Q_CMD]
     qd_cmd[:] = commands[QD_CMD]
     plant.pd_kernel(table, arm, dh6, parent6, pre6, mass, com, x, q_cmd, qd_cmd, gcomp,
-                    tau_cmd)
+                    commands[INTEGRAL], commands[INTEGRATE], dt, tau_cmd)
     if not step_kernel(table, arm, mass, com, spring, x, tau_cmd, dt, substeps, dh, parent,
                        pre, tip_parent, tip_tool, ancestor, palm_ancestor, palm_offset, flange,
                        has_plane, point, normal, k_plane, c_plane, k_object, thickness, axes,

@@ -4,7 +4,7 @@ One `JointPlantParams` describes n decoupled joints (the Puma's 6, the hand's 9,
 `models.get("hand-arm")`, in its order); a `PlantState` holds the true and the measured state.
 Per servo tick (1 kHz) the emulator calls
 
-    tau = pd_torque(params, state, q_cmd, qd_cmd)                  # the joint processors' PD
+    tau = pd_torque(params, state, q_cmd, qd_cmd, ...)             # the joint processors' law
     step(params, state, tau, tau_ext, dt, substeps, out=state)     # physics until the next tick
 
 Plant of joint j (decoupled, constant inertia):
@@ -49,16 +49,41 @@ Plant of joint j (decoupled, constant inertia):
 - Cost: pd_torque and step are compiled (numba), a few microseconds a tick for 15 joints
   (docs/measurements.md); a Python callable tau_ext adds its own cost at every sub-step.
 
-PD law, per joint at the servo tick: tau = clip(Kp (q_cmd - q_meas) + Kd (qd_cmd - qd_meas)
-+ tau_g(q_meas) [if gravity_compensation], -tau_max, tau_max) (the controller knows only the
-encoder, so g_hat is gravity at the measured position). Gains from a target natural frequency
-wn and damping zeta on the joint's inertia: Kp = I wn^2, Kd = 2 zeta wn I - B (the joint's own
-viscous friction supplies the rest: the closed loop I s^2 + (Kd + B) s + Kp has exactly wn,
-zeta). Puma wn: a 0.05 rad error plus the worst gravity over the joint ranges (46.0 N m on
-joint 2, 8.8 N m on joint 3) needs <= 67 % of tau_max (Kp 0.05 + max|tau_g| over tau_max: 0.67,
-0.67, 0.62, 0.57, 0.61, 0.65): typical errors never saturate; steps beyond ~0.07 rad (joint 1)
-do, and are clipped. A static error e sticks when |Kp e| < Tc: Coulomb friction leaves a
-dead band of Tc / Kp (Puma joint 1: 19 mrad for +, 21 mrad for -; fingers 1.6-5 mrad).
+Servo law, per joint at the servo tick (the joint processors'; e = q_cmd - q_meas):
+
+    tau = clip(Kp e + Kd (qd_cmd - qd_meas) + Tc_hat sat(qd_cmd / v_ff) + g_hat + i, +-tau_max)
+
+- PD at its core: gains from a target natural frequency wn and damping zeta on the joint's
+  inertia: Kp = I wn^2, Kd = 2 zeta wn I - B (the joint's own viscous friction supplies the
+  rest: the closed loop I s^2 + (Kd + B) s + Kp has exactly wn, zeta). The Puma's wn (8, 8,
+  10, 12, 12, 12 Hz) is as stiff as the encoder, the 1 kHz tick and the torque limits allow
+  with margin: wn dt <= 0.075; a count of velocity jitter through the 200 Hz filter moves the
+  torque by less than 5 % of tau_max; a 0.01 rad error plus the worst gravity over the joint
+  ranges (46.0 N m on joint 2, 8.8 N m on joint 3) stays within tau_max (0.95, 0.84, 0.51,
+  0.45, 0.49, 0.52 of it); larger errors (a start far from the command) are clipped.
+- g_hat = tau_g(q_meas): the Puma's gravity at the MEASURED position (the controller knows only
+  the encoder) on the arm joints, if gravity_compensation.
+- Coulomb friction feed-forward: the controller's own estimate Tc_hat, symmetric and
+  deliberately low (FRICTION_FF_FRACTION = 0.8 of the mean of |Tc+| and |Tc-|: an
+  identification that averages the two directions and stays under the friction, so that it
+  never pushes a joint on by itself), in the direction the command asks the joint to go:
+  sat(qd_cmd / v_ff + e / e_ff), in full from a commanded speed of v_ff = 0.01 rad/s or a
+  position error of e_ff = 4 encoder counts, linear below (no switching at a velocity reversal
+  or at the target). At rest it leaves the integrator only the estimate's shortfall to climb.
+- The integrator i (N m) acts at rest and near the target, as industrial position loops' integral
+  action does: it integrates Ki e (Ki = Kp / Ti, Ti = 4 / (zeta wn), well above the loop's
+  stability bound 1 / (2 zeta wn)) only while the command is at rest (|qd_cmd| below 10 encoder
+  counts a second) and |e| is within twice the PD's Coulomb dead band max|Tc| / Kp, so that a
+  move's transient never winds it up and a step overshoots as the PD does; it is clamped to
+  1.5 max|Tc| (what a friction dead band needs, with margin: in contact, where a finger's
+  command lies inside the surface on purpose, it adds at most that to the force the supervisor's
+  force loop regulates), frozen while the output saturates in the direction of e (anti-windup), held
+  while the command moves, and cleared while its controller is not READY or RUNNING (INIT,
+  SAFE_HOLD after a watchdog trip or an estop: a reset starts from zero, bumpless).
+
+Without the integrator a static error e sticks when |Kp e + friction feed-forward| < Tc: the
+PD alone leaves a dead band of Tc / Kp (Puma joint 1: 2.7 mrad = 107 counts for +, 2.9 mrad for
+-; fingers 1.6-5 mrad); the integrator closes it to a few counts (docs/measurements.md).
 
 Tags: [src] a cited source (Armstrong, Khatib & Burdick 1986 via Corke's Robotics Toolbox and
 Corke & Armstrong-Helouvry 1994; joint and velocity limits via the kinematics models),
@@ -79,10 +104,12 @@ a 1000-line quadrature encoder on each motor.
 | qlim | deg | +-160 | -45..225 | -225..45 | -110..170 | +-100 | +-266 | [src] |
 | qd_max | rad/s | 1.92 | 1.51 | 2.40 | 5.34 | 5.09 | 5.74 | [src] |
 | res | urad/count | 25.09 | 14.57 | 29.25 | 20.66 | 21.84 | 20.48 | [choice] |
-| wn / (2 pi) | Hz | 3 | 3 | 5 | 6 | 6 | 6 | [choice] |
+| wn / (2 pi) | Hz | 8 | 8 | 10 | 12 | 12 | 12 | [choice] |
 | zeta | - | 0.7 | 0.7 | 0.7 | 0.7 | 0.7 | 0.7 | [choice] |
-| Kp = I wn^2 | N m/rad | 1300 | 1567 | 926 | 274 | 243 | 276 | [derived] |
-| Kd = 2 zeta wn I - B | N m s/rad | 90.8 | 106.9 | 37.3 | 9.77 | 8.60 | 10.02 | [derived] |
+| Kp = I wn^2 | N m/rad | 9247 | 11142 | 3703 | 1097 | 972 | 1103 | [derived] |
+| Kd = 2 zeta wn I - B | N m s/rad | 251.8 | 300.8 | 78.5 | 20.0 | 17.6 | 20.3 | [derived] |
+| Ki = Kp zeta wn / 4 | N m/(rad s) | 81345 | 98014 | 40717 | 14477 | 12827 | 14552 | [derived] |
+| Tc_hat (friction feed-forward) | N m | 20.79 | 8.50 | 5.09 | 0.855 | 0.684 | 0.444 | [derived] |
 | velocity filter | Hz | 200 | 200 | 200 | 200 | 200 | 200 | [choice] |
 
 Tc+ applies when the JOINT velocity is positive, whatever the sign of G (as Corke's toolbox
@@ -106,6 +133,8 @@ on each motor, 25:1 from motor to joint):
 | zeta | - | 0.7 | 0.7 | 0.7 |
 | Kp = I wn^2 | N m/rad | 1.263 | 0.947 | 0.395 |
 | Kd = 2 zeta wn I - B | N m s/rad | 0.01387 | 0.01036 | 0.00420 |
+| Ki = Kp zeta wn / 4 | N m/(rad s) | 27.8 | 20.8 | 8.68 |
+| Tc_hat (friction feed-forward) | N m | 1.6e-3 | 1.6e-3 | 1.6e-3 |
 | velocity filter | Hz | 300 | 300 | 300 |
 
 The fingers' 20 Hz is well above the Puma's 3-6 Hz and still a fair continuous-time design at
@@ -237,7 +266,7 @@ PUMA_TC_MOTOR = ((0.395, -0.435), (0.126, -0.071), (0.132, -0.105), (11.2e-3, -1
 PUMA_TAU_MAX = (97.6, 186.4, 89.4, 24.2, 20.1, 21.3)  # N m
 # [choice]
 PUMA_ENCODER_COUNTS = 4000  # 1000-line quadrature encoder on each motor
-PUMA_WN_HZ = (3.0, 3.0, 5.0, 6.0, 6.0, 6.0)
+PUMA_WN_HZ = (8.0, 8.0, 10.0, 12.0, 12.0, 12.0)
 PUMA_ZETA = 0.7
 PUMA_VELOCITY_FILTER_HZ = 200.0
 
@@ -251,8 +280,18 @@ FINGER_WN_HZ = 20.0
 FINGER_ZETA = 0.7
 FINGER_VELOCITY_FILTER_HZ = 300.0
 
+# --- the servo law beside the PD, every joint, all [choice] (module docstring, "Servo law") ----
+INTEGRAL_TIME_FACTOR = 4.0  # Ti = factor / (zeta wn)
+FRICTION_FF_FRACTION = 0.8  # the controller's Coulomb estimate: this share of the mean |Tc|
+FRICTION_FF_RAD_S = 0.01  # the feed-forward's full value from this commanded speed on
+FRICTION_FF_COUNTS = 4.0  # ... or from this position error (encoder counts) on
+INTEGRAL_BAND_FACTOR = 2.0  # integrate while |e| < factor x the PD's dead band
+INTEGRAL_LIMIT_FACTOR = 1.5  # |integral| <= factor x max|Tc|: it closes a friction dead band
+REST_RAD_S = FRICTION_FF_RAD_S  # a command slower than this is at rest (for the integrator)
+
 # Rows of JointPlantParams.table (what the compiled kernels read).
-_I, _B, _TCP, _TCN, _TMAX, _QMIN, _QMAX, _RES, _WV, _KP, _KD = range(11)
+_I, _B, _TCP, _TCN, _TMAX, _QMIN, _QMAX, _RES, _WV, _KP, _KD, _KI, _TCF, _BAND, _IMAX, \
+    _VREST = range(16)
 # Rows of PlantState.x.
 Q, QD, Q_MEAS, QD_MEAS, TAU = range(5)
 
@@ -268,8 +307,9 @@ class JointPlantParams:
     """Per-joint plant and PD data (arrays of length n, SI units, joint side).
 
     `arm` lists the indices of the six Puma joints (in order, for gravity) or is empty;
-    `link_mass`, `link_com` are the Puma's gravity data (module docstring). kp, kd and the packed
-    `table` are derived from wn, zeta, inertia and viscous friction.
+    `link_mass`, `link_com` are the Puma's gravity data (module docstring). kp, kd, the servo
+    law's ki, friction_ff, band, integral_max, rest_speed (module docstring, "Servo law") and
+    the packed `table` are derived from wn, zeta, inertia, friction, resolution and tau_max.
     """
 
     names: tuple[str, ...]
@@ -287,8 +327,14 @@ class JointPlantParams:
     arm: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     link_mass: np.ndarray = field(default_factory=lambda: PUMA_MASS)
     link_com: np.ndarray = field(default_factory=lambda: PUMA_COM)
+    friction_ff_fraction: float = FRICTION_FF_FRACTION  # 0: the PD without friction feed-forward
     kp: np.ndarray = field(init=False)  # N m/rad
     kd: np.ndarray = field(init=False)  # N m s/rad
+    ki: np.ndarray = field(init=False)  # N m/(rad s)
+    friction_ff: np.ndarray = field(init=False)  # N m, the controller's Coulomb estimate
+    band: np.ndarray = field(init=False)  # rad, |e| below which the integral acts
+    integral_max: np.ndarray = field(init=False)  # N m
+    rest_speed: np.ndarray = field(init=False)  # rad/s
     table: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -328,11 +374,22 @@ class JointPlantParams:
         if np.any(kd < 0):
             bad = [self.names[j] for j in np.flatnonzero(kd < 0)]
             raise ValueError(f"plant params: zeta too small for the viscous friction of {bad}")
-        object.__setattr__(self, "kp", _ro(kp))
-        object.__setattr__(self, "kd", _ro(kd))
+        ki = kp * self.zeta * self.wn / INTEGRAL_TIME_FACTOR
+        if not 0.0 <= self.friction_ff_fraction <= 1.0:
+            raise ValueError("plant params: friction_ff_fraction must be within 0-1, got "
+                             f"{self.friction_ff_fraction}")
+        friction_ff = self.friction_ff_fraction * 0.5 * (self.coulomb_pos - self.coulomb_neg)
+        band = INTEGRAL_BAND_FACTOR * np.maximum(self.coulomb_pos, -self.coulomb_neg) / kp
+        integral_max = INTEGRAL_LIMIT_FACTOR * np.maximum(self.coulomb_pos, -self.coulomb_neg)
+        rest_speed = np.full(n, REST_RAD_S)
+        for name, value in (("kp", kp), ("kd", kd), ("ki", ki), ("friction_ff", friction_ff),
+                            ("band", band), ("integral_max", integral_max),
+                            ("rest_speed", rest_speed)):
+            object.__setattr__(self, name, _ro(value))
         table = np.stack([self.inertia, self.viscous, self.coulomb_pos, self.coulomb_neg,
                           self.tau_max, qlim[0], qlim[1], self.resolution,
-                          TWO_PI * self.velocity_filter_hz, kp, kd])
+                          TWO_PI * self.velocity_filter_hz, kp, kd, ki, friction_ff, band,
+                          integral_max, rest_speed])
         object.__setattr__(self, "table", _ro(np.ascontiguousarray(table)))
 
     @property
@@ -429,6 +486,8 @@ def concat(first: JointPlantParams, *others: JointPlantParams) -> JointPlantPara
     if len(arms) > 1:
         raise ValueError("concat: only one part may hold the Puma joints")
     owner = next((p for p in parts if p.arm.size), first)
+    if len({p.friction_ff_fraction for p in parts}) > 1:
+        raise ValueError("concat: the parts' friction_ff_fraction differ")
 
     def cat(name: str) -> np.ndarray:
         return np.concatenate([getattr(p, name) for p in parts], axis=-1)
@@ -439,7 +498,8 @@ def concat(first: JointPlantParams, *others: JointPlantParams) -> JointPlantPara
         qlim=cat("qlim"), qd_max=cat("qd_max"), resolution=cat("resolution"), wn=cat("wn"),
         zeta=cat("zeta"), velocity_filter_hz=cat("velocity_filter_hz"),
         arm=arms[0] if arms else np.zeros(0, dtype=np.int64),
-        link_mass=owner.link_mass, link_com=owner.link_com)
+        link_mass=owner.link_mass, link_com=owner.link_com,
+        friction_ff_fraction=first.friction_ff_fraction)
 
 
 def hand_arm_params(payload_mass: float = 0.0) -> JointPlantParams:
@@ -478,11 +538,17 @@ def _arm_gravity(arm: np.ndarray, q: np.ndarray, dh: np.ndarray, parent: np.ndar
 @njit(cache=True)
 def pd_kernel(table: np.ndarray, arm: np.ndarray, dh: np.ndarray, parent: np.ndarray,
               pre: np.ndarray, mass: np.ndarray, com: np.ndarray, x: np.ndarray,
-              q_cmd: np.ndarray, qd_cmd: np.ndarray, gcomp: bool, out: np.ndarray) -> None:
+              q_cmd: np.ndarray, qd_cmd: np.ndarray, gcomp: bool, integral: np.ndarray,
+              enable: np.ndarray, dt: float, out: np.ndarray) -> None:
+    """The servo law of every joint (module docstring, "Servo law") into out; `integral` (N m)
+    is the joint processors' integrator, updated in place: zero where `enable` is 0."""
     n = table.shape[1]
     for j in range(n):
+        v_ff = (qd_cmd[j] / FRICTION_FF_RAD_S
+                + (q_cmd[j] - x[Q_MEAS, j]) / (FRICTION_FF_COUNTS * table[_RES, j]))
+        v_ff = min(max(v_ff, -1.0), 1.0)
         out[j] = (table[_KP, j] * (q_cmd[j] - x[Q_MEAS, j])
-                  + table[_KD, j] * (qd_cmd[j] - x[QD_MEAS, j]))
+                  + table[_KD, j] * (qd_cmd[j] - x[QD_MEAS, j]) + table[_TCF, j] * v_ff)
     if gcomp and arm.shape[0] == 6:
         g6 = np.empty(6)
         _arm_gravity(arm, x[Q_MEAS], dh, parent, pre, mass, com, np.empty(6),
@@ -491,23 +557,44 @@ def pd_kernel(table: np.ndarray, arm: np.ndarray, dh: np.ndarray, parent: np.nda
             out[arm[k]] += g6[k]
     for j in range(n):
         t = table[_TMAX, j]
-        out[j] = min(max(out[j], -t), t)
+        if enable[j] == 0.0:
+            integral[j] = 0.0
+        else:
+            e = q_cmd[j] - x[Q_MEAS, j]
+            if abs(qd_cmd[j]) <= table[_VREST, j] and abs(e) < table[_BAND, j]:
+                limit = table[_IMAX, j]
+                trial = min(max(integral[j] + table[_KI, j] * e * dt, -limit), limit)
+                total = out[j] + trial
+                if not (abs(total) > t and e * total > 0.0):  # anti-windup at tau_max
+                    integral[j] = trial
+        out[j] = min(max(out[j] + integral[j], -t), t)
 
 
 def pd_torque(params: JointPlantParams, state: PlantState, q_cmd: np.ndarray,
               qd_cmd: np.ndarray, gravity_compensation: bool = True,
-              out: np.ndarray | None = None) -> np.ndarray:
-    """tau = clip(Kp (q_cmd - q_meas) + Kd (qd_cmd - qd_meas) + g_hat, +-tau_max).
+              out: np.ndarray | None = None, integral: np.ndarray | None = None,
+              enable: np.ndarray | None = None, dt: float = TICK_S) -> np.ndarray:
+    """The servo law: clip(Kp e + Kd (qd_cmd - qd_meas) + friction feed-forward + g_hat +
+    integral, +-tau_max), e = q_cmd - q_meas.
 
     g_hat = tau_g(q_meas), the Puma's gravity holding torque at the MEASURED position (the
     controller only knows the encoder), on the arm joints; 0 if gravity_compensation is off.
+    `integral` (n,) is the integrator's state, updated in place over a tick of dt, acting where
+    `enable` (n,) is not 0 (and cleared where it is); None for both: the PD and the
+    feed-forwards alone.
     """
+    if (integral is None) != (enable is None):
+        raise ValueError("pd_torque: give both integral and enable, or neither")
+    n = params.n
     if out is None:
-        out = np.empty(params.n)
+        out = np.empty(n)
+    if integral is None:
+        integral, enable = np.zeros(n), np.zeros(n)
     dh, parent, pre = PUMA_CHAIN
     pd_kernel(params.table, params.arm, dh, parent, pre, params.link_mass, params.link_com,
               state.x, np.ascontiguousarray(q_cmd, dtype=float),
-              np.ascontiguousarray(qd_cmd, dtype=float), bool(gravity_compensation), out)
+              np.ascontiguousarray(qd_cmd, dtype=float), bool(gravity_compensation), integral,
+              enable, float(dt), out)
     return out
 
 

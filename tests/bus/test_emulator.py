@@ -116,21 +116,31 @@ def frames(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def predict_response(j: int, q_cmd: np.ndarray, qd_cmd: np.ndarray, substeps: int = 50
                      ) -> np.ndarray:
-    """The documented loop's response to a command sequence (one value per tick, relative to
-    the start): I q'' = Kp (q_cmd - q) + Kd (qd_cmd - q') - B q' - Coulomb, continuous PD
-    (Kp = I wn^2, Kd = 2 zeta wn I - B from the documented wn, zeta, I, B), Coulomb friction
-    with stiction, gravity compensated. Returns q at the end of each tick."""
+    """The documented servo law's response to a command sequence (one value per tick, relative
+    to the start), from plant.py's equations on the continuous state (no encoder, no velocity
+    filter): I q'' = Kp e + Kd (qd_cmd - q') + Tc_hat sat(qd_cmd / v_ff + e / e_ff) + i - B q'
+    - Coulomb, e = q_cmd - q (Kp = I wn^2, Kd = 2 zeta wn I - B from the documented wn, zeta, I,
+    B), the integrator i stepped once a tick (Ki e dt while the command rests and |e| is inside
+    the band, clamped), Coulomb friction with stiction, gravity compensated. Returns q at the
+    end of each tick."""
     p = PARAMS
     inertia, b, kp, kd = p.inertia[j], p.viscous[j], p.kp[j], p.kd[j]
     tcp, tcn = p.coulomb_pos[j], p.coulomb_neg[j]
     assert kp == pytest.approx(inertia * p.wn[j] ** 2)
     assert kd == pytest.approx(2 * p.zeta[j] * p.wn[j] * inertia - b)
+    assert p.ki[j] == pytest.approx(kp * p.zeta[j] * p.wn[j] / 4)
+    e_ff = plant.FRICTION_FF_COUNTS * p.resolution[j]
     h = DT / substeps
-    q = v = 0.0
+    q = v = i = 0.0
     out = np.empty(len(q_cmd))
     for k, (qc, qdc) in enumerate(zip(q_cmd, qd_cmd, strict=True)):
+        e = qc - q
+        if abs(qdc) <= p.rest_speed[j] and abs(e) < p.band[j]:
+            i = min(max(i + p.ki[j] * e * DT, -p.integral_max[j]), p.integral_max[j])
         for _ in range(substeps):
-            net = kp * (qc - q) + kd * (qdc - v)
+            e = qc - q
+            ff = p.friction_ff[j] * min(max(qdc / plant.FRICTION_FF_RAD_S + e / e_ff, -1.0), 1.0)
+            net = kp * e + kd * (qdc - v) + ff + i
             if v == 0.0 and tcn <= net <= tcp:
                 continue  # stuck
             friction = tcp if (v > 0.0 or (v == 0.0 and net > tcp)) else tcn
@@ -155,7 +165,8 @@ STEP = 0.05  # rad
 # (controller, local joint index, ramp speed rad/s): the set-point checks refuse a 0.05 rad jump
 # in one 1 ms period (velocity limits), so the "step" is the steepest ramp that keeps the
 # amplifier out of saturation; the prediction takes the commanded ramp as it is.
-STEP_JOINTS = (("puma", 2, 1.2), ("hand_a", 1, 3.0))
+STEP_JOINTS = (("puma", 2, 0.5), ("hand_a", 1, 3.0))
+HOLD_COUNTS = {"puma": 4, "hand_a": 2}  # the hold tolerance after the move (encoder counts)
 
 
 def test_step_response_matches_the_documented_second_order_loop(
@@ -165,7 +176,7 @@ def test_step_response_matches_the_documented_second_order_loop(
     hold(bus, 20)
     k0 = bus.ticks
     q0 = ref_q(bus, k0)
-    window = 400
+    window = 1000
     stepped = ("puma", "hand_a")
     cmd_start = {c: bus.last_setpoint[c].copy() for c in stepped}
     sent = {c: np.zeros((window, len(cmd_start[c]))) for c in stepped}
@@ -196,11 +207,11 @@ def test_step_response_matches_the_documented_second_order_loop(
         _, tau = bus.series(c, "tau", k0 + 1, k0 + window)
         y = q_all[:, sj] - q0[sj]
         y_pred = predict_response(sj, q_cmd, qd_cmd)[ticks - k0 - 1]
-        effective = STEP - PARAMS.coulomb_pos[sj] / PARAMS.kp[sj]  # Coulomb: a command offset
-        rise = crossing(t, y, 0.9 * effective) - crossing(t, y, 0.1 * effective)
-        rise_pred = crossing(t, y_pred, 0.9 * effective) - crossing(t, y_pred, 0.1 * effective)
-        overshoot = y.max() / effective - 1
-        overshoot_pred = y_pred.max() / effective - 1
+        # the friction feed-forward and the integrator take out Coulomb's offset of the step
+        rise = crossing(t, y, 0.9 * STEP) - crossing(t, y, 0.1 * STEP)
+        rise_pred = crossing(t, y_pred, 0.9 * STEP) - crossing(t, y_pred, 0.1 * STEP)
+        overshoot = y.max() / STEP - 1
+        overshoot_pred = y_pred.max() / STEP - 1
         ideal_rise, ideal_over = ideal_step(PARAMS.zeta[sj], PARAMS.wn[sj])
         report(f"step {MODEL.joint_names[sj]}", ramp_rad_s=speed, rise_ms=rise * 1e3,
                rise_pred_ms=rise_pred * 1e3, overshoot_pct=overshoot * 100,
@@ -213,9 +224,9 @@ def test_step_response_matches_the_documented_second_order_loop(
         assert rise == pytest.approx(rise_pred, rel=0.20)
         assert abs(overshoot - overshoot_pred) < 0.03
         assert overshoot > 0.01  # under-damped as documented (zeta 0.7, not 1)
-        # it settles inside the Coulomb dead band around the step (plus two counts)
-        dead_band = max(PARAMS.coulomb_pos[sj], -PARAMS.coulomb_neg[sj]) / PARAMS.kp[sj]
-        assert abs(y[-1] - STEP) <= dead_band * (1 + 2 * 0.05) + 2 * RES[sj]
+        # it settles within the hold tolerance of the step, as the prediction does
+        assert abs(y[-1] - STEP) <= HOLD_COUNTS[c] * RES[sj], (y[-1] - STEP) / RES[sj]
+        assert abs(y_pred[-1] - STEP) <= HOLD_COUNTS[c] * RES[sj]
     others = [k for k in range(15) if k not in moved]
     drift_counts = np.abs(q_all[:, others] - q0[others]) / RES[others]
     report("step, other joints", max_counts=float(drift_counts.max()))
@@ -464,6 +475,9 @@ def test_watchdog_stop_standstill_and_reset(emulator: EmulatorLauncher) -> None:
     two = np.diff(ticks) == 1
     vel_cmd = (np.diff(q_cmd, axis=0) / DT)[two]
     stopped = ticks[1:][two][np.all(np.abs(vel_cmd) < 1e-12, axis=1)]
+    # the tick the command stopped: the standstill's own if the joints were already still when
+    # the deceleration ended (the standstill tick snaps the command to the measured position)
+    stop_tick = int(stopped.min()) if stopped.size else k_still
     # at standstill the command becomes the measured position (SPEC: "then holds the measured
     # position"): that last step is not part of the deceleration
     at_still = bus.state("puma", k_still)
@@ -477,13 +491,13 @@ def test_watchdog_stop_standstill_and_reset(emulator: EmulatorLauncher) -> None:
             (fast_ticks if fast else slow_ticks).append(k)
     slow_after = (max(fast_ticks) + 1 if fast_ticks else k_trip) - k_trip
     report("safe hold", max_decel=float(np.abs(accel).max()), decel_limit=decel,
-           command_stopped_after_ms=float(stopped.min() - k_trip),
+           command_stopped_after_ms=float(stop_tick - k_trip),
            expected_ms=v0 / decel * 1e3, speed_below_0_01_after_ms=float(slow_after),
            allowed_ms=float(stop_ticks), standstill_after_ms=float(k_still - k_trip),
            standstill_snap_mrad=snap * 1e3)
     assert np.abs(accel).max() <= decel * (1 + 1e-9) + 1e-6
     assert np.abs(np.abs(accel).max() - decel) < 1e-6  # it does decelerate at the limit
-    assert abs(stopped.min() - k_trip - v0 / decel / DT) <= 2
+    assert abs(stop_tick - k_trip - v0 / decel / DT) <= 2
     assert slow_after <= stop_ticks
     # drift over 5 s of ticks at standstill
     q_still = ref_q(bus, k_still)
@@ -724,7 +738,7 @@ def test_fingertip_contact_force_matches_the_plane(emulator: EmulatorLauncher) -
 def test_palm_contact(emulator: EmulatorLauncher) -> None:
     """The fingertips lead the palm by 69 mm at the start posture, so the fingers are curled
     back first (flex1 1.7, flex2 2.0: the tips 13 mm behind the palm centre along the flange's
-    z); a plane 2 mm beyond the palm centre, facing it; the Puma translates the palm 10 mm
+    z); a plane 2 mm beyond the palm centre, facing it; the Puma translates the palm 3 mm
     along the flange's z (6x6 Jacobian of palm position and flange orientation)."""
     start = MODEL.q0.copy()
     for f in range(3):
@@ -743,7 +757,7 @@ def test_palm_contact(emulator: EmulatorLauncher) -> None:
         rot = fl[:3, :3] @ flange[:3, :3].T
         jac[3:, j] = np.array([rot[2, 1] - rot[1, 2], rot[0, 2] - rot[2, 0],
                                rot[1, 0] - rot[0, 1]]) / (2 * eps)
-    travel = 0.010
+    travel = 0.003  # 1 mm into the plane: 10 N, well inside the palm sensor's range
     dq = np.linalg.solve(jac, np.concatenate([travel * z, np.zeros(3)]))
     target = start.copy()
     target[:6] += dq

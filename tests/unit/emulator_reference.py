@@ -2,9 +2,9 @@
 
 `ReferenceHardware.tick` is `Hardware.tick` as one Python call per part: the controllers'
 state machine and interpolation in numpy (`ReferenceController`, the rules of
-servo_emulator/controller.py's docstring), `plant.pd_torque`, `World.step`, `World.contacts`
-and `ForceSensors.read`, with the faults' hooks (hardware_faults.py) between them. The compiled
-tick must give the same bits.
+servo_emulator/controller.py's docstring), `plant.pd_torque` (the servo law, its integrators
+enabled in READY and RUNNING), `World.step`, `World.contacts` and `ForceSensors.read`, with the
+faults' hooks (hardware_faults.py) between them. The compiled tick must give the same bits.
 """
 
 from __future__ import annotations
@@ -227,6 +227,9 @@ class ReferenceHardware:
         self._q_cmd = q0.copy()
         self._qd_cmd = np.zeros(15)
         self._tau = np.zeros(15)
+        # the joint processors' integrators and their enables (READY or RUNNING)
+        self._integral = np.zeros(15)
+        self._integrate = np.zeros(15)
         self._contacts = self.world.contacts(self.state.q, self.state.qd)
         self._faults = Faults(params.tick_s, params.sensors,
                               {name: int(idx[0]) for name, idx in JOINTS.items()})
@@ -265,8 +268,10 @@ class ReferenceHardware:
             q_cmd, qd_cmd = c.tick(s.q_meas[idx])
             self._q_cmd[idx] = q_cmd
             self._qd_cmd[idx] = qd_cmd
+            self._integrate[idx] = 1.0 if c.mode in ("READY", "RUNNING") else 0.0
         plant.pd_torque(self.plant_params, s, self._q_cmd, self._qd_cmd,
-                        p.gravity_compensation, out=self._tau)
+                        p.gravity_compensation, out=self._tau, integral=self._integral,
+                        enable=self._integrate, dt=p.tick_s)
         if f is not None:
             f.before_step(s.q_meas)
         self.world.step(self.plant_params, s, self._tau, p.tick_s, p.substeps)

@@ -257,7 +257,10 @@ def test_encoder_glitch_offsets_the_first_joint_seen_by_the_controller_only() ->
     assert not np.any(offset[:, 1:])  # the other joints are not offset
     for k in range(5):  # the controller's tick k + 1 sees the read published after tick k
         assert np.array_equal(seen[k + 1], published[k])
-    assert abs(hw.state.q[0] - twin.state.q[0]) < 1e-4  # the true q: only the PD's reaction
+    # the true q moved by the servo's reaction alone: at most the velocity of three ticks at
+    # the amplifier's limit, held over the six ticks
+    p = hw.plant_params
+    assert 0 < abs(hw.state.q[0] - twin.state.q[0]) < p.tau_max[0] / p.inertia[0] * 3e-3 * 6e-3
     assert hw.active_faults() == []
 
 

@@ -1,4 +1,9 @@
-"""The emulated joint plants (servo_emulator/plant.py): gravity, PD, friction, stops, encoder."""
+"""The emulated joint plants (servo_emulator/plant.py): gravity, PD, friction, stops, encoder.
+
+The closed loops here are the servo law's PD core alone (no friction feed-forward, no
+integrator: `pd_core`), whose response the second-order analysis predicts; the whole law is
+test_servo_law.py's.
+"""
 
 from __future__ import annotations
 
@@ -21,6 +26,11 @@ PUMA = models.get("puma560")
 @pytest.fixture(scope="module")
 def params() -> P.JointPlantParams:
     return P.hand_arm_params()
+
+
+def pd_core(p: P.JointPlantParams) -> P.JointPlantParams:
+    """The parameters with the servo law's friction feed-forward off."""
+    return replace(p, friction_ff_fraction=0.0)
 
 
 def frictionless(p: P.JointPlantParams) -> P.JointPlantParams:
@@ -105,16 +115,16 @@ def test_hand_arm_params_follow_the_model_and_the_table(params: P.JointPlantPara
     np.testing.assert_allclose(params.coulomb_neg[:6], [-27.235, -7.6552, -5.6396, -1.2851,
                                                         -1.0428, -0.80525], rtol=1e-4)
     np.testing.assert_allclose(params.resolution[0], 2 * math.pi / (4000 * 62.61))
-    np.testing.assert_allclose(params.kp[:6], [1300.4, 1566.9, 925.77, 274.30, 243.03, 275.72],
+    np.testing.assert_allclose(params.kp[:6], [9247.4, 11142, 3703.1, 1097.2, 972.12, 1102.9],
                                rtol=1e-4)
     # the closed loop has the target damping: (Kd + B) = 2 zeta wn I
     np.testing.assert_allclose(params.kd + params.viscous,
                                2 * params.zeta * params.wn * params.inertia)
-    # the fingers are clearly faster than the arm
-    assert params.wn[6:].min() > 3 * params.wn[:6].max()
-    # typical errors (0.05 rad) plus the worst gravity stay inside the torque limits
+    # the fingers are faster than the arm
+    assert params.wn[6:].min() > 1.5 * params.wn[:6].max()
+    # errors of 0.01 rad plus the worst gravity stay inside the torque limits
     g_max = np.array([0.0, 46.03, 8.78, 0.03, 0.03, 0.0])
-    assert np.all(params.kp[:6] * 0.05 + g_max <= 0.7 * params.tau_max[:6])
+    assert np.all(params.kp[:6] * 0.01 + g_max <= 0.95 * params.tau_max[:6])
 
 
 def test_params_refuse_bad_data(params: P.JointPlantParams) -> None:
@@ -176,28 +186,29 @@ def step_response(p: P.JointPlantParams, j: int, amplitude: float,
 
 # --- (2) step response -------------------------------------------------------------------------
 
-# Tolerances: rise time within 10 %; overshoot within 1 percentage point on the Puma and 2 on
-# the fingers. The sampled loop's backward-difference velocity lags half a tick, which lowers
-# the overshoot a little (Puma 4.0-4.3 %, fingers 2.8-3.1 % against 4.6 %): that, not friction,
-# is what the tolerances cover. Coulomb friction is accounted for: while the joint rises
-# (qd > 0) it is a constant -Tc+, so the response up to the peak is exactly the linear one to
-# the effective step A' = A - Tc+ / Kp (Puma joint 1: 0.031 of 0.05 rad).
-STEP = 0.05
+# Tolerances: rise time within 10 %; overshoot within 2 percentage points. The sampled loop's
+# backward-difference velocity lags half a tick, which lowers the overshoot by more the larger
+# wn dt is (Puma 3.2-3.6 % at wn dt 0.05-0.075, fingers 2.8-3.1 % at 0.126, against 4.6 %):
+# that, not friction, is what the tolerances cover. Coulomb friction is accounted for: while
+# the joint rises (qd > 0) it is a constant -Tc+, so the response up to the peak is exactly the
+# linear one to the effective step A' = A - Tc+ / Kp (Puma joint 1: 2.3 of 5 mrad). The steps
+# stay linear (never saturated): 5 mrad on the Puma's stiff joints, 0.05 rad on the fingers.
+STEP = {"puma": 0.005, "finger": 0.05}
 
 
 @pytest.mark.parametrize("with_friction", [False, True], ids=["no-coulomb", "coulomb"])
 @pytest.mark.parametrize("j", range(15), ids=HAND_ARM.joint_names)
 def test_step_rise_time_and_overshoot(params: P.JointPlantParams, j: int,
                                       with_friction: bool) -> None:
-    p = params if with_friction else frictionless(params)
-    t, y = step_response(p, j, STEP)
-    effective = STEP - p.coulomb_pos[j] / p.kp[j]
+    p = pd_core(params) if with_friction else frictionless(params)
+    amplitude = STEP["puma" if j < 6 else "finger"]
+    t, y = step_response(p, j, amplitude)
+    effective = amplitude - p.coulomb_pos[j] / p.kp[j]
     rise_pred, overshoot_pred, _ = second_order(p.zeta[j], p.wn[j])
     rise = crossing(t, y, 0.9 * effective) - crossing(t, y, 0.1 * effective)
     overshoot = y.max() / effective - 1
     assert rise == pytest.approx(rise_pred, rel=0.10)
-    tolerance = 0.01 if j < 6 else 0.02
-    assert abs(overshoot - overshoot_pred) < tolerance, (overshoot, overshoot_pred)
+    assert abs(overshoot - overshoot_pred) < 0.02, (overshoot, overshoot_pred)
     assert overshoot > 0.02  # really under-damped: a wrong zeta (e.g. 1) fails
 
 
@@ -230,7 +241,7 @@ def test_joint_2_sag_with_coulomb_friction(params: P.JointPlantParams) -> None:
     predicted = (g2 + tcn) / kp * (1 + overshoot)
     state = P.make_state(params, HAND_ARM.q0)
     q_cmd = state.q_meas.copy()
-    _, q_true, _ = run_pd(params, state, q_cmd, 1500, gravity_compensation=False)
+    _, q_true, _ = run_pd(pd_core(params), state, q_cmd, 1500, gravity_compensation=False)
     sag = q_cmd[1] - q_true[-1, 1]
     assert sag == pytest.approx(predicted, rel=0.10)
     assert (g2 + tcn) / kp <= sag <= (g2 + tcp) / kp
