@@ -72,8 +72,9 @@ Servo law, per joint at the servo tick (the joint processors'; e = q_cmd - q_mea
   or at the target). At rest it leaves the integrator only the estimate's shortfall to climb.
 - The integrator i (N m) acts at rest and near the target, as industrial position loops' integral
   action does: it integrates Ki e (Ki = Kp / Ti, Ti = 4 / (zeta wn), well above the loop's
-  stability bound 1 / (2 zeta wn)) only while the command is at rest (|qd_cmd| below 10 encoder
-  counts a second) and |e| is within twice the PD's Coulomb dead band max|Tc| / Kp, so that a
+  stability bound 1 / (2 zeta wn)) only while the command is at rest (|qd_cmd| below 0.01
+  rad/s, where the friction feed-forward is not yet in full: a force loop's slow creep counts
+  as rest) and |e| is within twice the PD's Coulomb dead band max|Tc| / Kp, so that a
   move's transient never winds it up and a step overshoots as the PD does; it is clamped to
   1.5 max|Tc| (what a friction dead band needs, with margin: in contact, where a finger's
   command lies inside the surface on purpose, it adds at most that to the force the supervisor's

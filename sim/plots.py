@@ -144,3 +144,33 @@ def grasp(log: RunLog, title: str, path: Path) -> Path:
     for ax in axes:
         ax.grid(alpha=0.3)
     return _save(fig, title, path)
+
+
+def servo(t: np.ndarray, q_cmd: np.ndarray, q_meas: np.ndarray, names: tuple[str, ...],
+          resolution: np.ndarray, title: str, path: Path) -> Path:
+    """Every joint's servo: its command and its encoder position (left axis, rad) and their
+    difference in encoder counts (right axis), one panel a joint, three panels a row."""
+    n = len(names)
+    rows = -(-n // 3)
+    fig, axes = plt.subplots(rows, 3, figsize=(12, 1.9 * rows), sharex=True, squeeze=False)
+    for j, ax in enumerate(axes.flat):
+        if j >= n:
+            ax.set_visible(False)
+            continue
+        ax.plot(t, q_cmd[:, j], color="0.6", linewidth=2.2, label="command")
+        ax.plot(t, q_meas[:, j], color="C0", linewidth=1.0, label="encoder")
+        ax.set_title(names[j], fontsize=8, loc="left")
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
+        err = ax.twinx()
+        err.plot(t, (q_cmd[:, j] - q_meas[:, j]) / resolution[j], color="C3", linewidth=0.8,
+                 label="command - encoder")
+        err.tick_params(labelsize=7, colors="C3")
+        if j % 3 == 2:
+            err.set_ylabel("counts", fontsize=7, color="C3")
+        if j == 0:
+            lines = ax.get_lines() + err.get_lines()
+            ax.legend(lines, [x.get_label() for x in lines], fontsize=6, loc="best")
+    for ax in axes[-1]:
+        ax.set_xlabel("time (s)", fontsize=8)
+    return _save(fig, title, path)

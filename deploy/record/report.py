@@ -6,11 +6,10 @@ apply on the bus: `sim.metrics.run_metrics`, `sim.plots`), the encoder positions
 measured tracking error), the latency of every control cycle (`latency.LatencyJoin`), the
 controllers' counters and the recorder's own counts.
 
-The servo-lag bound beside the measured error: a joint servo with velocity feed-forward
-tracks a set-point that moves at qdot with a lag of about tau = T_sp + L + b/K_p (the
-set-point period, the end-to-end latency, the viscous friction's steady-state error of the
-PD law), and keeps a static error inside its Coulomb dead band T_c/K_p; so the fingertip
-trails x_d by at most |xdot_d|max * tau + |J| T_c/K_p + the algorithm's own error.
+The servos beside the algorithm: the measured error |x_d - f(q_encoders)| of the task, each
+joint's hold error at the task's end (the controller's command less its encoder, in rad and
+encoder counts), and `servo.png`: every joint's command and encoder position over the run,
+with the difference in counts.
 """
 
 from __future__ import annotations
@@ -27,6 +26,7 @@ import numpy as np
 from handarm import config
 from handarm.console import table
 from handarm.kinematics import models
+from handarm.protocol import messages as msg
 from handarm.servo_emulator import plant
 from handarm.sim import plots
 from handarm.sim.metrics import run_metrics
@@ -46,6 +46,7 @@ class ReportError(ValueError):
 def _read(path: Path) -> dict[str, Any]:
     """One pass over the recording: what the summary needs, grouped."""
     diag: list[dict[str, Any]] = []
+    servo: dict[str, list[tuple[int, list[float], list[float]]]] = {}
     setpoints: dict[int, dict[str, Any]] = {}
     forces: dict[int, list[float]] = {}
     status: dict[str, dict[str, Any]] = {}
@@ -62,10 +63,40 @@ def _read(path: Path) -> dict[str, Any]:
             forces[m["tick"]] = m["tips"][:3]
         elif kind.startswith("ctrl/") and kind.endswith("/status"):
             status[m["controller"]] = m
+        elif kind.startswith("ctrl/") and kind.endswith("/state"):
+            servo.setdefault(m["controller"], []).append((m["tick"], m["q_cmd"], m["q"]))
         elif kind == "ops/command" and m["command"] == "task":
             tasks.append(m["argument"])
     return {"diag": diag, "setpoints": setpoints, "forces": forces, "status": status,
-            "tasks": tasks, "join": join}
+            "tasks": tasks, "join": join, "servo": servo}
+
+
+def servo_series(servo: dict[str, list[tuple[int, list[float], list[float]]]], first: int,
+                 last: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(ticks, q_cmd, q_meas) of the 15 joints over ticks first..last: at each tick that every
+    controller's state reported, each controller's command and encoder position."""
+    by_tick: list[dict[int, tuple[list[float], list[float]]]] = []
+    for name in msg.CONTROLLER_SLICES:
+        by_tick.append({k: (c, q) for k, c, q in servo.get(name, []) if first <= k <= last})
+    ticks = sorted(set.intersection(*(set(d) for d in by_tick))) if by_tick else []
+    q_cmd = np.array([np.concatenate([d[k][0] for d in by_tick]) for k in ticks])
+    q_meas = np.array([np.concatenate([d[k][1] for d in by_tick]) for k in ticks])
+    return np.array(ticks, dtype=np.int64), q_cmd.reshape(-1, 15), q_meas.reshape(-1, 15)
+
+
+def hold_errors(q_cmd: np.ndarray, q_meas: np.ndarray) -> dict[str, Any]:
+    """Each joint's hold error at the last common tick: command less encoder, rad and counts.
+    A joint in contact (a finger pressing on a surface or squeezing the object) holds the
+    difference its force asks for: there it is the compliance, not an error."""
+    names = models.get("hand-arm").joint_names
+    if not len(q_cmd):
+        return {}
+    error = q_cmd[-1] - q_meas[-1]
+    counts = np.round(error / plant.hand_arm_params().resolution, 3)
+    return {"joints": list(names), "error_rad": error.tolist(),
+            "error_counts": counts.tolist(),
+            "max_counts": {"puma": float(np.abs(counts[:6]).max()),
+                           "hand": float(np.abs(counts[6:]).max())}}
 
 
 def _newest(forces: dict[int, list[float]], ticks: list[int]) -> np.ndarray:
@@ -115,26 +146,6 @@ def _runlog(rows: list[dict[str, Any]], setpoints: dict[int, dict[str, Any]],
     return log, np.array([r["x_meas"] for r in rows])
 
 
-def lag_bound(log: RunLog, latency_s: float, cfg: config.Config) -> float:
-    """|xdot_d|max * (T_sp + L + max b/K_p over the model's joints) + the algorithm's error
-    + the Coulomb dead band: a PD servo's static error sticks while |K_p e| < T_c, up to
-    T_c / K_p per joint (19-21 mrad on the Puma's joint 1: ~14 mm at the fingertip), mapped
-    through |J| at the worst posture of the run."""
-    p = plant.hand_arm_params()
-    model = log.spec.model
-    joints = MODEL_JOINTS[model.name]
-    tau = cfg.emulator.setpoint_period_s + latency_s + float(
-        np.max(p.viscous[joints] / p.kp[joints]))
-    rows = list(model.layout.position)
-    speed = np.linalg.norm(np.diff(log.x_d[:, rows], axis=0), axis=1) / log.spec.params.dt
-    algorithm = np.linalg.norm(log.x_d[:, rows] - log.x[:, rows], axis=1)
-    band = np.maximum(p.coulomb_pos[joints], -p.coulomb_neg[joints]) / p.kp[joints]
-    data = model.make_data()
-    dead = max((float(np.linalg.norm(np.abs(model.kinematics(q, data)[1][rows]) @ band))
-                for q in log.q[::max(1, len(log.q) // 50)]), default=0.0)
-    return float(speed.max(initial=0.0) * tau + algorithm.max(initial=0.0) + dead)
-
-
 def summarise(path: Path, plots_dir: Path | None = None,
               cfg: config.Config | None = None) -> dict[str, Any]:
     """The run's summary from its recording; figures into `plots_dir` (None: none)."""
@@ -179,6 +190,7 @@ def summarise(path: Path, plots_dir: Path | None = None,
     metrics = run_metrics(log)
     pos = list(log.spec.model.layout.position)
     measured = np.linalg.norm(log.x_d[:, pos] - x_meas[:, pos], axis=1)
+    ticks, q_cmd, q_meas = servo_series(data["servo"], rows[0]["tick"], rows[-1]["tick"])
     out["task"] = name
     out["metrics"] = metrics
     out["tracking"] = {
@@ -186,10 +198,17 @@ def summarise(path: Path, plots_dir: Path | None = None,
         "final_error_m": metrics["final_tracking_error_m"],
         "measured_max_error_m": float(measured.max()),
         "measured_final_error_m": float(measured[-1]),
-        "lag_bound_m": lag_bound(log, lat["end_to_end"]["p99"] * 1e-6, cfg),
     }
+    out["hold"] = hold_errors(q_cmd, q_meas)
     if plots_dir is not None:
-        out["files"] = [str(p.name) for p in _figures(log, x_meas, name, plots_dir)]
+        made = _figures(log, x_meas, name, plots_dir)
+        if len(ticks):
+            made.append(plots.servo((ticks - ticks[0]) * cfg.emulator.tick_s, q_cmd, q_meas,
+                                    models.get("hand-arm").joint_names,
+                                    plant.hand_arm_params().resolution,
+                                    f"{name} on the bus: command and encoder, every joint",
+                                    plots_dir / "servo.png"))
+        out["files"] = [str(p.name) for p in made]
     return out
 
 
@@ -224,10 +243,14 @@ def text(summary: dict[str, Any]) -> str:
                  ["max error (algorithm) mm", 1e3 * t["max_error_m"]],
                  ["final error (algorithm) mm", 1e3 * t["final_error_m"]],
                  ["max error (measured) mm", 1e3 * t["measured_max_error_m"]],
-                 ["servo-lag bound mm", 1e3 * t["lag_bound_m"]],
+                 ["final error (measured) mm", 1e3 * t["measured_final_error_m"]],
                  ["arm start s", summary["metrics"]["arm_start_time_s"]],
                  ["finger final offset rad", max(abs(v) for v in summary["metrics"][
                      "finger_final_offset_rad"])]]
+        if summary.get("hold"):
+            worst = summary["hold"]["max_counts"]
+            rows.append(["hold error counts, Puma / hand", f"{worst['puma']:.1f} / "
+                         f"{worst['hand']:.1f}"])
         if "final_force_error_N" in summary["metrics"]:
             rows.append(["force error N (last 1 s)", summary["metrics"]["final_force_error_N"]])
     if "latency_us" in summary:

@@ -64,16 +64,19 @@ def bus_summary(runs: list[dict[str, Any]]) -> str:
         t, m, lat = r.get("tracking", {}), r.get("metrics", {}), r.get("latency_us", {})
         rec = r.get("recording", {})
         force = m.get("final_force_error_N")
+        hold = r.get("hold", {}).get("max_counts")
         rows.append([
             r["scenario"], "ok" if r["ok"] else f"FAILED: {r['error']}",
             _mm(t.get("max_error_m")), _mm(t.get("measured_max_error_m")),
-            _mm(t.get("lag_bound_m")), m.get("arm_start_time_s"), force,
+            _mm(t.get("measured_final_error_m")),
+            f"{hold['puma']:.1f} / {hold['hand']:.1f}" if hold else None,
+            m.get("arm_start_time_s"), force,
             f"{lat.get('p50', 0):.0f} / {lat.get('p99', 0):.0f}" if lat else None,
             r.get("loop_rate_hz"),
             f"{rec.get('messages')} / {rec.get('sequence_gaps')}" if rec else None])
-    return table(["scenario", "status", "algorithm err mm", "measured err mm", "bound mm",
-                  "arm start s", "force err N", "latency p50/p99 us", "loop Hz",
-                  "recorded / gaps"], rows)
+    return table(["scenario", "status", "algorithm err mm", "measured err mm",
+                  "measured final mm", "hold counts puma / hand", "arm start s",
+                  "force err N", "latency p50/p99 us", "loop Hz", "recorded / gaps"], rows)
 
 
 def _mm(v: float | None) -> float | None:

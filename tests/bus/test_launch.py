@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from handarm.deploy.record import reader
+from handarm.kinematics import models
 from handarm.protocol import messages
 
 LAUNCH = [sys.executable, "-m", "handarm.cli", "launch"]
@@ -70,7 +71,15 @@ def test_puma_finger_line_on_the_bus(tmp_path: Path) -> None:
     m = s["metrics"]
     assert m["latch_time_s"] is not None and m["arm_start_time_s"] >= m["latch_time_s"] - 0.01
     assert max(abs(v) for v in m["finger_final_offset_rad"]) < 1e-3  # finger restored
-    assert 0 < s["tracking"]["measured_max_error_m"] < s["tracking"]["lag_bound_m"]
+    # the encoders follow: the fingertip within 2 mm of the set-point's path all along, within
+    # 0.5 mm after the hold, every Puma joint within 4 encoder counts, every finger joint 2
+    assert 0 < s["tracking"]["measured_max_error_m"] < 2e-3
+    assert s["tracking"]["measured_final_error_m"] < 0.5e-3
+    hold = s["hold"]
+    assert hold["joints"] == list(models.get("hand-arm").joint_names)
+    assert np.all(np.abs(hold["error_counts"][:6]) <= 4), hold
+    assert np.all(np.abs(hold["error_counts"][6:]) <= 2), hold
+    assert "servo.png" in s["files"]
     # every controller took every set-point (the first one at its held position)
     assert set(s["controllers"]) == {"hand_a", "hand_b", "puma"}
     assert_every_setpoint_applied(s["controllers"])

@@ -161,7 +161,7 @@ def test_the_integrator_is_clamped_and_frozen_at_the_torque_limit() -> None:
 
 
 def test_the_integrator_waits_for_the_command_to_rest() -> None:
-    """A moving command (faster than 10 counts a second) or an error beyond the band: the
+    """A moving command (faster than 0.01 rad/s) or an error beyond the band: the
     integrator holds its value."""
     p = plant.hand_arm_params()
     state = plant.make_state(p, HAND_ARM.q0)
