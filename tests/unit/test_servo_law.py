@@ -98,7 +98,8 @@ def test_a_move_ends_within_the_hold_tolerance(j: int, direction: int) -> None:
     assert dead_band > 3 * tolerance
 
 
-def test_safe_hold_clears_the_integrator_and_a_reset_is_bumpless() -> None:
+@pytest.mark.parametrize("trip", ["watchdog", "estop"])
+def test_safe_hold_clears_the_integrator_and_a_reset_is_bumpless(trip: str) -> None:
     hw = hardware()
     puma = hw.controllers["puma"]
     integral = hw._kernel_args[0][INTEGRAL]
@@ -106,13 +107,17 @@ def test_safe_hold_clears_the_integrator_and_a_reset_is_bumpless() -> None:
     sender = Sender(hw)
     sender.run(MOVE_TICKS + 500, goal, (0, 0.1, MOVE_TICKS))
     assert abs(integral[0]) > 1.0  # the moved joint's integrator holds against friction
-    # servo_comm goes silent: the watchdog trips, SAFE_HOLD clears the integrators at once
+    # servo_comm goes silent (the watchdog trips) or an estop comes: SAFE_HOLD clears the
+    # integrators at once
+    if trip == "estop":
+        assert hw.command("puma", "estop")
     silent = 0
     while puma.mode != "SAFE_HOLD":
         hw.tick()
         silent += 1
         assert silent <= 100
-    assert puma.fault == "watchdog"
+    hw.tick()
+    assert puma.fault == trip
     assert not np.any(integral[JOINTS["puma"]])
     for _ in range(2000):
         if puma.standstill:
