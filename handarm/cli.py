@@ -48,6 +48,8 @@ BENCHES = {
     "emulator": ("handarm.deploy.bench.emulator", "the emulated hardware in real time"),
     "tick": ("handarm.deploy.bench.tick",
              "the emulator's CPU per servo tick in process (tick and writes)"),
+    "servo": ("handarm.deploy.bench.servo",
+              "the servo law per joint: step, hold after a move, ramp tracking"),
     "latency": ("handarm.deploy.bench.latency",
                 "the control loop's latency against a pure relay"),
     "cpu": ("handarm.deploy.bench.cpu",
