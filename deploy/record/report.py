@@ -43,8 +43,10 @@ class ReportError(ValueError):
     """The recording cannot give the summary (missing, cut short, or holds no task)."""
 
 
-def _read(path: Path) -> dict[str, Any]:
-    """One pass over the recording: what the summary needs, grouped."""
+def _read(path: Path, window_ns: tuple[int, int] | None = None) -> dict[str, Any]:
+    """One pass over the recording: what the summary needs, grouped; the latency of the
+    cycles the recorder received within `window_ns` (time.time_ns(), the recorder's receive
+    times; None: all)."""
     diag: list[dict[str, Any]] = []
     servo: dict[str, list[tuple[int, list[float], list[float]]]] = {}
     setpoints: dict[int, dict[str, Any]] = {}
@@ -52,9 +54,10 @@ def _read(path: Path) -> dict[str, Any]:
     status: dict[str, dict[str, Any]] = {}
     tasks: list[str] = []
     join = LatencyJoin()
-    for topic, _, m in reader.messages(path):
+    for topic, log_ns, m in reader.messages(path):
         kind = topic.split("/", 2)[2]
-        join.add(topic, m)
+        if window_ns is None or window_ns[0] <= log_ns <= window_ns[1]:
+            join.add(topic, m)
         if kind == "sys/diag":
             diag.append(m)
         elif kind == "sys/setpoint":
@@ -146,14 +149,15 @@ def _runlog(rows: list[dict[str, Any]], setpoints: dict[int, dict[str, Any]],
     return log, np.array([r["x_meas"] for r in rows])
 
 
-def summarise(path: Path, plots_dir: Path | None = None,
-              cfg: config.Config | None = None) -> dict[str, Any]:
-    """The run's summary from its recording; figures into `plots_dir` (None: none)."""
+def summarise(path: Path, plots_dir: Path | None = None, cfg: config.Config | None = None,
+              window_ns: tuple[int, int] | None = None) -> dict[str, Any]:
+    """The run's summary from its recording; figures into `plots_dir` (None: none); the
+    latency over the cycles received within `window_ns` (None: the whole recording)."""
     if not path.exists():
         raise ReportError(f"{path}: no such recording")
     try:
         stats = reader.stats(path)
-        data = _read(path)
+        data = _read(path, window_ns)
     except ValueError as e:
         raise ReportError(str(e)) from None
     cfg = cfg or config.Config()

@@ -410,7 +410,10 @@ def launch(scenario: str, config_path: Path | None, overrides: Sequence[str], ou
         codes = system.stop()
     if system.recording.exists():
         try:
-            summary.update(report.summarise(system.recording, out if plots else None, cfg))
+            # the latency while the processes were measured: from healthy to the stop
+            window = system.window_ns if system.window_ns[1] else None
+            summary.update(report.summarise(system.recording, out if plots else None, cfg,
+                                            window))
         except report.ReportError as e:
             error = error or f"recording: {e}"
     summary["processes"] = codes
