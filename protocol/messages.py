@@ -74,7 +74,7 @@ SETPOINT = Schema("SetPoint", 1, "Joint set-point for one controller, at the set
           hi=100.0),
 ))
 
-CONTROLLER_STATUS = Schema("ControllerStatus", 1,
+CONTROLLER_STATUS = Schema("ControllerStatus", 2,
                            "A controller's state machine and counters, 10 Hz and on change.", (
     Field("controller", "str", choices=CONTROLLERS),
     Field("mode", "str", choices=MODES),
@@ -89,6 +89,12 @@ CONTROLLER_STATUS = Schema("ControllerStatus", 1,
     Field("received", "int", doc="set-points received", lo=0, hi=2**63 - 1),
     Field("applied", "int", doc="set-points applied", lo=0, hi=2**63 - 1),
     Field("rejected_stale", "int", doc="seq not above the last applied one, or too old", lo=0,
+          hi=2**63 - 1),
+    Field("rejected_foreign", "int", doc="from a sender or epoch other than the owner's", lo=0,
+          hi=2**63 - 1),
+    Field("owner", "str", doc="the sender whose set-points apply ('' before the first one)",
+          max_len=64),
+    Field("owner_epoch", "int", doc="the owner's epoch (0 before the first set-point)", lo=0,
           hi=2**63 - 1),
     Field("rejected_invalid", "int", doc="undecodable, wrong shape, NaN/Inf", lo=0,
           hi=2**63 - 1),

@@ -84,10 +84,12 @@ ENCODING = """\
   never changes while the sender runs; a new (larger) epoch means the sender restarted.
 - `seq` counts the sender's messages on one key: 1 for the first message of an epoch (0 means
   "none", as in `ControllerState.setpoint_seq`), +1 for each following one, strictly
-  increasing per (sender, epoch, key). A receiver keeps, per key and sender, the last (epoch,
-  seq) it accepted: a larger epoch restarts the sequence; a smaller epoch, or the same epoch
-  with a seq not above the last one, is stale (a duplicate or reordered message) and is never
-  used; a jump of more than 1 means messages were lost (count them).
+  increasing per (sender, epoch, key). One process uses one epoch on every key it publishes.
+  A receiver keeps, per key and sender, the last (epoch, seq) it accepted: a larger epoch
+  restarts the sequence; a smaller epoch, or the same epoch with a seq not above the last one,
+  is stale (a duplicate or reordered message) and is never used; a jump of more than 1 means
+  messages were lost (count them). The controllers' set-points are the exception: a key with
+  one owner (see "Controller state machine").
 - `t_ns` is the sender's monotonic clock (CLOCK_MONOTONIC, Python `time.monotonic_ns()`) when
   it sent the message; `origin_ns` is the monotonic time at which the sample the message
   derives from was taken: a ControllerState's own sampling time, copied unchanged into every
@@ -192,22 +194,28 @@ position command. Its mode is one of:
 - `READY -> RUNNING` on the first accepted set-point, which must equal `hold_q` within 2 encoder
   counts on every joint (send `hold_q` exactly as published, with zero velocity): the start is
   bumpless. Otherwise `rejected_mode`.
+- The set-points have one owner, a (sender, epoch) pair (`owner`, `owner_epoch` in the
+  status): the sender and epoch of the reset that left `SAFE_HOLD` (the ControllerCommand's
+  own header), and after `INIT` those of the first set-point applied in `READY`. Only the
+  owner's set-points apply; any other sender, or another epoch of the same sender (a
+  restarted one included), is refused and never adopted: a restarted client resets the
+  controller (the watchdog trips while it restarts) and owns it from that reset on.
 - Set-point checks, in this order; every set-point received counts in `received`, then in
   exactly one of `applied` or a `rejected_*` counter, and a rejected one is never applied:
   1. undecodable, NaN/Inf, wrong array length (any decoding rule): `rejected_invalid`;
-  2. stale: an epoch older than the last applied set-point's, or the same epoch with a seq not
-     above the last applied seq (a duplicate or a reordered set-point), or (real-time clock
+  2. foreign: a sender or epoch other than the owner's: `rejected_foreign`;
+  3. stale: a seq not above the owner's last applied seq (a duplicate or a reordered
+     set-point; a reset by a new owner starts its sequence afresh), or (real-time clock
      only) older than `setpoint_max_age_s` (20 ms by default): its `origin_ns` is the
      `origin_ns` of the controller state it was computed from, which the controller stamped
      with its own clock, so the age needs no clock shared between hosts: `rejected_stale`;
-  3. mode: `INIT` or `SAFE_HOLD`, or in `READY` a set-point away from `hold_q`:
+  4. mode: `INIT` or `SAFE_HOLD`, or in `READY` a set-point away from `hold_q`:
      `rejected_mode`;
-  4. limits: a position outside the joint limits, a velocity feed-forward above the joint's
+  5. limits: a position outside the joint limits, a velocity feed-forward above the joint's
      velocity limit, or a jump from the previous set-point (from `hold_q` for the first one)
      implying more than the velocity limit over the time since it (at least one set-point
      period; a small rounding margin, 5 % by default): `rejected_limits`.
-  A set-point from a newer epoch of its sender is accepted (the sender restarted) and restarts
-  the sequence. A rejected set-point does not advance the sequence: the next seq may follow.
+  A rejected set-point does not advance the sequence: the next seq may follow.
 - In `RUNNING`, between set-points the controller interpolates linearly from its current
   position command to the newest set-point over one set-point period (so the command reaches
   each set-point one period after it arrives).
@@ -237,14 +245,16 @@ The only way out of `SAFE_HOLD`, and the same bumpless start as after `INIT`:
 1. The client sees `mode: SAFE_HOLD` (and the fault) in the controller's status; it stops
    streaming set-points (they would be rejected, `rejected_mode`).
 2. It waits for `standstill: true` in the status.
-3. It sends a ControllerCommand `{command: "reset", reason: "..."}` on `ctrl/<c>/command`.
-   The controller accepts it only in `SAFE_HOLD` at standstill: it moves to `READY` with
-   `hold_q` = the measured position and `fault: none`, and publishes its status at once (a mode
-   change). A reset in any other situation is ignored (nothing changes; retry at standstill).
+3. It sends a ControllerCommand `{command: "reset", reason: "..."}` on `ctrl/<c>/command`,
+   with the sender and epoch of its set-points. The controller accepts it only in
+   `SAFE_HOLD` at standstill: it moves to `READY` with `hold_q` = the measured position,
+   `fault: none` and the reset's (sender, epoch) as the set-points' owner, and publishes its
+   status at once (a mode change). A reset in any other situation is ignored (nothing
+   changes; retry at standstill).
 4. The client reads `hold_q` from that status and sends its first set-point: `q = hold_q`
    (within 2 encoder counts; send it exactly), `qdot = 0`, with the next seq of its sequence
-   (or a new epoch). The controller applies it and moves to `RUNNING`; from there the client
-   moves away within the limits.
+   (seq 1 if the reset made it the owner anew). The controller applies it and moves to
+   `RUNNING`; from there the client moves away within the limits.
 """
 
 PUBLISHING = """\

@@ -8,8 +8,10 @@ are protocol/SPEC.md's "Controller state machine" and "Reset handshake":
 - INIT -> READY after the first tick, holding the measured position hold_q;
 - READY -> RUNNING on the first accepted set-point, which must equal hold_q within
   `resume_counts` encoder counts per joint (bumpless start, also after a reset);
-- set-points are applied in strictly increasing seq per sender epoch (a newer epoch restarts
-  the sequence; an older epoch is stale); a set-point older than `max_age_s` (its origin_ns
+- set-points have one owner, a (sender, epoch): the reset names it (the ControllerCommand's
+  own sender and epoch), and after INIT the first set-point applied in READY does; a set-point
+  of any other sender or epoch is refused (`rejected_foreign`), never adopted. The owner's are
+  applied in strictly increasing seq; a set-point older than `max_age_s` (its origin_ns
   is the time this hardware sampled the state it was computed from: the controller's own
   clock, so the check holds across hosts) is stale too (real time only: in lockstep a tick
   takes what wall time the test takes); stale and duplicate ones are never applied, NaN/Inf
@@ -98,6 +100,7 @@ class Counters:
     received: int = 0
     applied: int = 0
     rejected_stale: int = 0
+    rejected_foreign: int = 0
     rejected_invalid: int = 0
     rejected_limits: int = 0
     rejected_mode: int = 0
@@ -156,7 +159,7 @@ class Controller:
         self.config = config
         self.counters = Counters()
         self.last_seq = 0
-        self.last_epoch = -1
+        self.owner: tuple[str, int] | None = None  # (sender, epoch) whose set-points apply
         self.last_setpoint_q: np.ndarray | None = None
         self.last_origin_ns = 0
         self.last_rx_ns = 0
@@ -225,8 +228,11 @@ class Controller:
         """Take one decoded set-point; returns 'applied' or the counter it was counted in."""
         c = self.counters
         c.received += 1
-        epoch, seq = int(sp["epoch"]), int(sp["seq"])
-        if epoch < self.last_epoch or (epoch == self.last_epoch and seq <= self.last_seq) or (
+        sender, seq = (str(sp["sender"]), int(sp["epoch"])), int(sp["seq"])
+        if self.owner is not None and sender != self.owner:
+            c.rejected_foreign += 1
+            return "rejected_foreign"
+        if seq <= self.last_seq or (
                 self._max_age_ns and rx_ns - int(sp["origin_ns"]) > self._max_age_ns):
             c.rejected_stale += 1
             return "rejected_stale"
@@ -249,7 +255,7 @@ class Controller:
             outcome = VERDICTS[verdict]
             setattr(c, outcome, getattr(c, outcome) + 1)
             return outcome
-        self.last_epoch, self.last_seq = epoch, seq
+        self.owner, self.last_seq = sender, seq
         self._ints[SETPOINT_TICK] = self._ints[TICK]
         self.last_setpoint_q = q
         self.last_origin_ns, self.last_rx_ns = int(sp["origin_ns"]), rx_ns
@@ -260,8 +266,9 @@ class Controller:
         c.applied += 1
         return "applied"
 
-    def command(self, name: str, q_meas: np.ndarray) -> bool:
-        """An explicit command; returns whether it was accepted."""
+    def command(self, name: str, q_meas: np.ndarray, sender: str = "", epoch: int = 0) -> bool:
+        """An explicit command from (sender, epoch); returns whether it was accepted. An
+        accepted reset makes that sender's epoch the owner of the set-points."""
         if name == "estop":
             if _trip(self._ints, ESTOP):
                 self.changed = True
@@ -272,6 +279,8 @@ class Controller:
             self._ints[FAULT] = NO_FAULT
             self._ints[FAULT_TICK] = 0
             self.last_setpoint_q = None
+            if self.owner != (sender, epoch):
+                self.owner, self.last_seq = (sender, epoch), 0
             self._set_mode(READY)
             return True
         return False

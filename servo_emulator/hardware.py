@@ -116,10 +116,12 @@ class Hardware:
             return "rejected_frozen"
         return self.controllers[controller].accept_setpoint(message, rx_ns)
 
-    def command(self, controller: str, name: str) -> bool:
+    def command(self, controller: str, name: str, sender: str = "", epoch: int = 0) -> bool:
+        """A ControllerCommand from (sender, epoch) (Controller.command); False if refused."""
         if self._faulty and controller in self._faults.hung:
             return False
-        return self.controllers[controller].command(name, self.q_meas(controller))
+        return self.controllers[controller].command(name, self.q_meas(controller), sender,
+                                                    epoch)
 
     # ---------------------------------------------------------------- faults
 

@@ -112,8 +112,8 @@ class LockstepClient:
         self.sp_enc = {c: codec.Encoder(msg.SETPOINT, SENDER, epoch=self.epoch, joints=JOINTS[c],
                                         validate=True) for c in CONTROLLERS}
         self._cmd_pub = {c: bus.publisher(keys.CTRL_COMMAND, c) for c in CONTROLLERS}
-        self._cmd_enc = {c: codec.Encoder(msg.CONTROLLER_COMMAND, SENDER, validate=True)
-                         for c in CONTROLLERS}
+        self._cmd_enc = {c: codec.Encoder(msg.CONTROLLER_COMMAND, SENDER, epoch=self.epoch,
+                                          validate=True) for c in CONTROLLERS}
         self._threads = [threading.Thread(target=self._drain, args=(sub, handler), daemon=True,
                                           name=f"drain-{i}")
                          for i, (sub, handler) in enumerate(self._subs)]

@@ -121,7 +121,7 @@ def warm_up(cfg: Config) -> None:
     hw = Hardware(cfg.emulator, cfg.world.plane)
     hw.tick()
     for c, ctrl in hw.controllers.items():
-        hw.setpoint(c, {"epoch": 0, "seq": 1, "q": ctrl.hold_q.copy(),
+        hw.setpoint(c, {"sender": "warm-up", "epoch": 0, "seq": 1, "q": ctrl.hold_q.copy(),
                         "qdot": np.zeros(len(ctrl.hold_q)), "origin_ns": 0}, 0)
         hw.command(c, "estop")
     hw.inject(FaultSpec(kind="sensor", action="nan", sensor="all", count=1))
@@ -130,7 +130,7 @@ def warm_up(cfg: Config) -> None:
         if all(ctrl.standstill for ctrl in hw.controllers.values()):
             break
     for c in hw.controllers:
-        hw.command(c, "reset")
+        hw.command(c, "reset", "warm-up", 0)
 
 
 class Emulator:
@@ -214,7 +214,7 @@ class Emulator:
                 m = stats.decode(msg.CONTROLLER_COMMAND, sample.payload.to_bytes())
                 if m is None or m["controller"] != c:
                     continue  # refused (counted in stats)
-                accepted = self.hw.command(c, m["command"])
+                accepted = self.hw.command(c, m["command"], m["sender"], m["epoch"])
                 self.log.info("%s: command %s (%s) %s", c, m["command"], m["reason"],
                               "accepted" if accepted else "refused")
         if self.lockstep:  # in the order they came, before the tick that followed them
@@ -295,7 +295,10 @@ class Emulator:
             "standstill": ctrl.standstill, "hold_q": ctrl.hold_q, "tick": self.hw.tick_count,
             "watchdog_ms": cfg.watchdog_s * 1e3, "setpoint_period_ms": cfg.setpoint_period_s
             * 1e3, "received": k.received, "applied": k.applied,
-            "rejected_stale": k.rejected_stale, "rejected_invalid": k.rejected_invalid,
+            "rejected_stale": k.rejected_stale, "rejected_foreign": k.rejected_foreign,
+            "owner": "" if ctrl.owner is None else ctrl.owner[0],
+            "owner_epoch": 0 if ctrl.owner is None else ctrl.owner[1],
+            "rejected_invalid": k.rejected_invalid,
             "rejected_limits": k.rejected_limits, "rejected_mode": k.rejected_mode,
             "missed_periods": k.missed_periods, "overruns": self.overruns,
             "setpoint_tick": ctrl.last_setpoint_tick, "fault_tick": ctrl.fault_tick}))

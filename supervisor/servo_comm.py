@@ -38,7 +38,7 @@ from handarm.config import Config
 from handarm.kinematics import models
 from handarm.protocol import keys, session
 from handarm.protocol import messages as msg
-from handarm.protocol.codec import DecodeStats, Encoder, SeqTracker
+from handarm.protocol.codec import DecodeStats, Encoder, SeqTracker, new_epoch
 from handarm.protocol.heartbeat import TIMEOUT_PERIODS
 from handarm.runtime.signals import StopFlag
 
@@ -306,15 +306,18 @@ class ServoComm:
             liveliness.declare_subscriber(bus.subscription(token), history=True,
                                           handler=zenoh.handlers.FifoChannel(256)))
             for token in (keys.CTRL_ALIVE, keys.PROC_ALIVE)]
-        # outputs
+        # outputs, one boot epoch for all (the controllers' set-points are owned by the
+        # (sender, epoch) of the reset that started them)
+        epoch = new_epoch()
         self.pub_state = bus.publisher(keys.SYS_STATE)
-        self.enc_state = Encoder(msg.SYSTEM_STATE, ROLE)
+        self.enc_state = Encoder(msg.SYSTEM_STATE, ROLE, epoch=epoch)
         self.pub_status = bus.publisher(keys.SYS_STATUS)
-        self.enc_status = Encoder(msg.SYSTEM_STATUS, ROLE)
+        self.enc_status = Encoder(msg.SYSTEM_STATUS, ROLE, epoch=epoch)
         self.pub_setpoint = {c: bus.publisher(keys.CTRL_SETPOINT, c) for c in CONTROLLERS}
-        self.enc_setpoint = {c: Encoder(msg.SETPOINT, ROLE) for c in CONTROLLERS}
+        self.enc_setpoint = {c: Encoder(msg.SETPOINT, ROLE, epoch=epoch) for c in CONTROLLERS}
         self.pub_command = {c: bus.publisher(keys.CTRL_COMMAND, c) for c in CONTROLLERS}
-        self.enc_command = {c: Encoder(msg.CONTROLLER_COMMAND, ROLE) for c in CONTROLLERS}
+        self.enc_command = {c: Encoder(msg.CONTROLLER_COMMAND, ROLE, epoch=epoch)
+                            for c in CONTROLLERS}
         self.replies = board.Replies(bus, ROLE)
         self._status_every = 1.0 / self.params.status_hz
         self._status_sent_s = -1.0

@@ -22,7 +22,7 @@ import numpy as np
 from handarm.console import ProgressLine, table
 from handarm.protocol import keys, session
 from handarm.protocol import messages as msg
-from handarm.protocol.codec import DecodeStats, Encoder
+from handarm.protocol.codec import DecodeStats, Encoder, new_epoch
 from handarm.runtime.net import free_port, wait_listening
 from handarm.runtime.procstat import cpu_seconds
 
@@ -36,9 +36,11 @@ class Driver:
         bus = session.Bus(zs, DEPLOYMENT)
         self.pub = {c: bus.publisher(keys.CTRL_SETPOINT, c) for c in msg.CONTROLLERS}
         self.cmd = {c: bus.publisher(keys.CTRL_COMMAND, c) for c in msg.CONTROLLERS}
-        self.enc = {c: Encoder(msg.SETPOINT, f"bench/{c}", joints=msg.CONTROLLER_JOINTS[c])
-                    for c in msg.CONTROLLERS}
-        self.enc_cmd = {c: Encoder(msg.CONTROLLER_COMMAND, "bench") for c in msg.CONTROLLERS}
+        epoch = new_epoch()  # one sender, one epoch: a reset's owns the set-points after it
+        self.enc = {c: Encoder(msg.SETPOINT, "bench", epoch=epoch,
+                               joints=msg.CONTROLLER_JOINTS[c]) for c in msg.CONTROLLERS}
+        self.enc_cmd = {c: Encoder(msg.CONTROLLER_COMMAND, "bench", epoch=epoch)
+                        for c in msg.CONTROLLERS}
         self.sub = bus.subscriber(keys.CTRL_STATE)
         self.status_sub = bus.subscriber(keys.CTRL_STATUS)
         self.overruns = 0

@@ -154,8 +154,9 @@ def drive(j: int, path: Path, ticks: int) -> np.ndarray:
                 if c == owner:
                     q[i] += offset
                     qdot[i] = speed
-                verdict = hw.setpoint(c, {"epoch": 1, "seq": k // PERIOD + 1, "q": q,
-                                          "qdot": qdot, "origin_ns": 0}, 0)
+                verdict = hw.setpoint(c, {"sender": "bench", "epoch": 1,
+                                          "seq": k // PERIOD + 1, "q": q, "qdot": qdot,
+                                          "origin_ns": 0}, 0)
                 if verdict != "applied":
                     raise RuntimeError(f"bench servo: {c} refused a set-point ({verdict})")
         q_meas = hw.state.q_meas[j]

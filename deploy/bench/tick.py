@@ -81,7 +81,7 @@ class _Sway:
         for c, q0 in self.origin.items():
             w = 2.0 * math.pi * (0.7 if c == "puma" else 1.5)
             a = self.amplitude[c]
-            self.hw.setpoint(c, {"epoch": 1, "seq": self.seq,
+            self.hw.setpoint(c, {"sender": "bench", "epoch": 1, "seq": self.seq,
                                  "q": q0 + a * (1.0 - math.cos(w * t)),
                                  "qdot": a * w * math.sin(w * t), "origin_ns": 0}, 0)
 

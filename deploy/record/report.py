@@ -171,8 +171,8 @@ def summarise(path: Path, plots_dir: Path | None = None, cfg: config.Config | No
         "controllers": {c: {"mode": s["mode"], "fault": s["fault"],
                             "applied": s["applied"], "rejected": {
                                 k.removeprefix("rejected_"): s[k] for k in (
-                                    "rejected_stale", "rejected_invalid", "rejected_limits",
-                                    "rejected_mode")},
+                                    "rejected_stale", "rejected_foreign", "rejected_invalid",
+                                    "rejected_limits", "rejected_mode")},
                             "missed_periods": s["missed_periods"], "overruns": s["overruns"]}
                         for c, s in sorted(data["status"].items())},
         "overruns": max((s["overruns"] for s in data["status"].values()), default=0),

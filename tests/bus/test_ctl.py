@@ -24,8 +24,8 @@ from test_launch import CI  # tests/bus is on the path
 from handarm.cli import main
 from handarm.deploy.record import reader
 from handarm.kinematics import models
+from handarm.protocol import codec, keys, session
 from handarm.protocol import messages as msg
-from handarm.protocol import session
 from handarm.supervisor.board_params import KinematicsParams
 from handarm.supervisor.task import Task, to_toml
 
@@ -206,3 +206,55 @@ def test_a_flood_on_the_operator_key_stalls_no_board(tmp_path: Path) -> None:
         stdout, stderr = proc.communicate(timeout=TIMEOUT_S)
     assert proc.returncode == 0, stderr[-3000:]
     assert json.loads(stdout)["safe_holds"] == []
+
+
+def test_a_foreign_epoch_set_point_is_refused_and_a_reset_resumes(tmp_path: Path) -> None:
+    """One set-point equal to servo_comm's newest, under servo_comm's own name but another
+    epoch (a client that restarted, or one that pretends to be it): the controller refuses it
+    and counts it, never adopts it, and stays RUNNING under servo_comm; after an estop, the
+    reset resumes it under servo_comm again. The controller's statuses are read back from the
+    recording (a plain client's subscription may miss some: the router never waits for it)."""
+    run = tmp_path / "run"
+    proc = subprocess.Popen([*HANDARM, "launch", "--scenario", "hold", "--out", str(run),
+                             "--json", "--no-plots", *CI],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_running(run, proc)
+        endpoint = json.loads((run / "launch.json").read_text())["endpoint"]
+        with session.open_session(session.make_config("client", [endpoint])) as zs:
+            bus = session.Bus(zs, "default")
+            sub = bus.subscriber(keys.CTRL_SETPOINT, "puma")
+            real = codec.decode(msg.SETPOINT, sub.recv().payload.to_bytes(),
+                                msg.CONTROLLER_JOINTS["puma"])
+            rogue = codec.Encoder(msg.SETPOINT, real["sender"], epoch=real["epoch"] + 1,
+                                  joints=msg.CONTROLLER_JOINTS["puma"])
+            bus.publisher(keys.CTRL_SETPOINT, "puma").put(rogue.encode(
+                {"controller": "puma", "q": real["q"], "qdot": real["qdot"]},
+                origin_ns=real["origin_ns"]))
+        time.sleep(1.0)  # ten statuses
+        assert ctl(run, "status")["mode"] == "RUNNING"
+        # an estop, then the reset: servo_comm owns the set-points again, RUNNING
+        assert ctl(run, "estop", "pytest")["mode"] == "SAFE_HOLD"
+        assert ctl(run, "reset")["mode"] in ("READY", "RUNNING")
+        wait_running(run, proc)
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGINT)  # Ctrl-C ends an interactive run normally
+        stdout, stderr = proc.communicate(timeout=TIMEOUT_S)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0, stderr[-3000:]
+    holds = json.loads(stdout)["safe_holds"]
+    assert len(holds) == 1 and "estop" in holds[0], holds  # the estop's, none from the rogue
+    statuses = [m for topic, _, m in reader.messages(run / "recording.mcap")
+                if topic.endswith("/ctrl/puma/status")]
+    owners = {(m["owner"], m["owner_epoch"]) for m in statuses if m["mode"] == "RUNNING"}
+    assert owners == {(real["sender"], real["epoch"])}, owners  # the rogue never owned it
+    foreign = [m["rejected_foreign"] for m in statuses]
+    assert foreign[-1] == 1 and foreign == sorted(foreign), foreign
+    # RUNNING from the rogue set-point to the estop: the first status counting it is RUNNING
+    first = next(m for m in statuses if m["rejected_foreign"] == 1)
+    assert first["mode"] == "RUNNING" and first["fault"] == "none"
+    modes = [m["mode"] for m in statuses[statuses.index(first):]]
+    assert modes[-1] in ("RUNNING", "SAFE_HOLD") and "RUNNING" in modes[modes.index("READY"):]

@@ -21,7 +21,7 @@ import pytest
 
 from handarm.kinematics import models
 from handarm.protocol import messages as msg
-from handarm.servo_emulator import plant
+from handarm.servo_emulator import lockstep, plant
 from handarm.servo_emulator.lockstep import LockstepClient
 
 if TYPE_CHECKING:  # conftest.py's fixture's type
@@ -604,10 +604,12 @@ def test_duplicate_and_reordered_setpoints_are_stale(emulator: EmulatorLauncher)
         previous_seq = state["setpoint_seq"]
         assert state["setpoint_seq"] == latest, seqs
         assert np.abs(state["q_cmd"] - q_of(latest)).max() < 1e-12  # the newest one's q
-    # an older epoch of the same sender: stale too
-    bus.send_setpoint("puma", q_of(latest + 1), seq=latest + 1, epoch=epoch - 1)
-    sent, stale = sent + 1, stale + 1
-    state = next_state(bus)
+    # an older epoch of the same sender, a newer one, another sender: foreign, never adopted
+    foreign = 0
+    for other in (epoch - 1, epoch + 1):
+        bus.send_setpoint("puma", q_of(latest + 1), seq=latest + 1, epoch=other)
+        sent, foreign = sent + 1, foreign + 1
+        state = next_state(bus)
     assert state["setpoint_seq"] == latest
     assert np.abs(state["q_cmd"] - q_of(latest)).max() < 1e-12
     # the rest of the way to a periodic status with numbered set-points after the newest
@@ -618,18 +620,16 @@ def test_duplicate_and_reordered_setpoints_are_stale(emulator: EmulatorLauncher)
     keep = bus.ticks - t_before
     sent, applied = sent + keep, applied + keep
     report("duplicates", sent=sent, applied=status["applied"], expected_applied=applied,
-           rejected_stale=status["rejected_stale"], expected_stale=stale)
+           rejected_stale=status["rejected_stale"], expected_stale=stale,
+           rejected_foreign=status["rejected_foreign"], expected_foreign=foreign)
     assert status["received"] == sent
     assert status["applied"] == applied
     assert status["rejected_stale"] == stale
+    assert status["rejected_foreign"] == foreign
+    assert (status["owner"], status["owner_epoch"]) == (lockstep.SENDER, epoch)
     assert status["rejected_invalid"] == status["rejected_limits"] == 0
     assert status["rejected_mode"] == 0
     assert status["mode"] == "RUNNING"
-    # a newer epoch (the sender restarted) is accepted and restarts the sequence at 1
-    bus.send_setpoint("puma", q_of(latest), seq=1, epoch=epoch + 1)
-    state = next_state(bus)
-    assert state["setpoint_seq"] == 1
-    assert state["mode"] == "RUNNING"
 
 
 # ---------------------------------------------------------------------------------------------

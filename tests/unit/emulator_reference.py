@@ -50,7 +50,7 @@ class ReferenceController:
     qdot_cmd: np.ndarray = field(init=False)
     standstill: bool = False
     last_seq: int = 0
-    last_epoch: int = -1
+    owner: tuple[str, int] | None = None
     last_setpoint_tick: int = 0
     last_setpoint_q: np.ndarray | None = None
     last_origin_ns: int = 0
@@ -70,8 +70,11 @@ class ReferenceController:
     def accept_setpoint(self, sp: dict, rx_ns: int) -> str:
         c = self.counters
         c.received += 1
-        epoch, seq = int(sp["epoch"]), int(sp["seq"])
-        if epoch < self.last_epoch or (epoch == self.last_epoch and seq <= self.last_seq) or (
+        sender, seq = (str(sp["sender"]), int(sp["epoch"])), int(sp["seq"])
+        if self.owner is not None and sender != self.owner:
+            c.rejected_foreign += 1
+            return "rejected_foreign"
+        if seq <= self.last_seq or (
                 self._max_age_ns and rx_ns - int(sp["origin_ns"]) > self._max_age_ns):
             c.rejected_stale += 1
             return "rejected_stale"
@@ -90,7 +93,7 @@ class ReferenceController:
         if not self._within_limits(q, qdot):
             c.rejected_limits += 1
             return "rejected_limits"
-        self.last_epoch, self.last_seq = epoch, seq
+        self.owner, self.last_seq = sender, seq
         self.last_setpoint_tick = self.tick_count
         self.last_setpoint_q = q
         self.last_origin_ns, self.last_rx_ns = int(sp["origin_ns"]), rx_ns
@@ -114,7 +117,7 @@ class ReferenceController:
         step_max = cfg.qdot_max * ticks * cfg.tick_s * cfg.jump_margin
         return bool(np.all(np.abs(q - previous) <= step_max))
 
-    def command(self, name: str, q_meas: np.ndarray) -> bool:
+    def command(self, name: str, q_meas: np.ndarray, sender: str = "", epoch: int = 0) -> bool:
         if name == "estop":
             self._trip("estop")
             return True
@@ -126,6 +129,8 @@ class ReferenceController:
             self.fault_tick = 0
             self.last_setpoint_q = None
             self._segment = None
+            if self.owner != (sender, epoch):
+                self.owner, self.last_seq = (sender, epoch), 0
             self._set_mode("READY")
             return True
         return False
@@ -243,10 +248,11 @@ class ReferenceHardware:
             return "rejected_frozen"
         return self.controllers[controller].accept_setpoint(message, rx_ns)
 
-    def command(self, controller: str, name: str) -> bool:
+    def command(self, controller: str, name: str, sender: str = "", epoch: int = 0) -> bool:
         if self._faulty and controller in self._faults.hung:
             return False
-        return self.controllers[controller].command(name, self.q_meas(controller))
+        return self.controllers[controller].command(name, self.q_meas(controller), sender,
+                                                    epoch)
 
     def inject(self, spec: FaultSpec) -> str:
         text = self._faults.inject(spec, self.tick_count, self.sensors.last, self.state.q_meas)

@@ -44,8 +44,10 @@ def sample(schema: Schema, controller: str = "puma") -> dict[str, Any]:
     if schema is m.CONTROLLER_STATUS:
         return dict(controller=controller, mode="SAFE_HOLD", fault="watchdog", standstill=True,
                     hold_q=q, tick=98_765, watchdog_ms=20.0, setpoint_period_ms=1.0,
-                    received=98_000, applied=97_990, rejected_stale=3, rejected_invalid=2,
-                    rejected_limits=1, rejected_mode=4, missed_periods=12, overruns=0,
+                    received=98_000, applied=97_990, rejected_stale=3, rejected_foreign=0,
+                    owner="servo_comm", owner_epoch=1_766_400_000_000_000_000,
+                    rejected_invalid=2, rejected_limits=1, rejected_mode=4, missed_periods=12,
+                    overruns=0,
                     setpoint_tick=98_745, fault_tick=98_765)
     if schema is m.CONTROLLER_COMMAND:
         return dict(controller=controller, command="reset", reason="operator: resume")

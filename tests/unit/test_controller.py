@@ -32,12 +32,21 @@ class Harness:
             q_cmd, _ = self.c.tick(self.q.copy())
             self.q = q_cmd.copy()
 
-    def send(self, q, qdot=(0.0, 0.0), seq: int | None = None, epoch: int = 1) -> str:
+    def send(self, q, qdot=(0.0, 0.0), seq: int | None = None, epoch: int = 1,
+             sender: str = "servo_comm") -> str:
         if seq is None:
             self.seq += 1
             seq = self.seq
-        return self.c.accept_setpoint({"epoch": epoch, "seq": seq, "q": np.asarray(q, float),
+        return self.c.accept_setpoint({"sender": sender, "epoch": epoch, "seq": seq,
+                                       "q": np.asarray(q, float),
                                        "qdot": np.asarray(qdot, float), "origin_ns": 5}, 7)
+
+    def trip_and_reset(self, sender: str = "servo_comm", epoch: int = 1) -> bool:
+        """An estop, the standstill (the ideal plant stops with the command), a reset."""
+        self.c.command("estop", self.q)
+        while not self.c.standstill:
+            self.tick()
+        return self.c.command("reset", self.q, sender, epoch)
 
 
 def test_start_ready_then_running_only_from_the_held_position() -> None:
@@ -49,17 +58,38 @@ def test_start_ready_then_running_only_from_the_held_position() -> None:
     assert h.c.mode == "RUNNING"
 
 
-def test_duplicates_reordering_and_epochs() -> None:
+def test_duplicates_reordering_and_foreign_epochs() -> None:
     h = Harness()
-    h.send([0.1, -0.2], seq=10)
+    h.send([0.1, -0.2], seq=10)  # the first one applied in READY: its sender owns them
+    assert h.c.owner == ("servo_comm", 1)
     h.tick()
     assert h.send([0.1, -0.2], seq=10) == "rejected_stale"  # duplicate
     assert h.send([0.1, -0.2], seq=9) == "rejected_stale"  # reordered, older
     assert h.send([0.101, -0.2], seq=11) == "applied"
-    assert h.send([0.1, -0.2], seq=1, epoch=0) == "rejected_stale"  # an older epoch
-    assert h.send([0.101, -0.2], seq=1, epoch=2) == "applied"  # a restarted sender
+    assert h.send([0.1, -0.2], seq=1, epoch=0) == "rejected_foreign"  # an older epoch
+    assert h.send([0.101, -0.2], seq=12, epoch=2) == "rejected_foreign"  # never adopted
+    assert h.send([0.101, -0.2], seq=12, sender="rogue") == "rejected_foreign"
+    assert h.send([0.101, -0.2], seq=12) == "applied"  # the owner goes on
     c = h.c.counters
-    assert (c.applied, c.rejected_stale, c.received) == (3, 3, 6)
+    assert (c.applied, c.rejected_stale, c.rejected_foreign, c.received) == (3, 2, 3, 8)
+    assert h.c.owner == ("servo_comm", 1) and h.c.mode == "RUNNING"
+
+
+def test_a_reset_names_the_owner() -> None:
+    h = Harness()
+    h.send([0.1, -0.2])
+    h.tick()
+    # servo_comm restarted (a new epoch): refused until its reset
+    assert h.send(h.q, seq=1, epoch=2) == "rejected_foreign"
+    assert h.trip_and_reset(epoch=2) and h.c.owner == ("servo_comm", 2)
+    assert h.send(h.c.hold_q, seq=1, epoch=1) == "rejected_foreign"  # the old epoch is out
+    assert h.send(h.c.hold_q, seq=1, epoch=2) == "applied"  # its sequence starts again
+    assert h.c.mode == "RUNNING"
+    # a reset by the same owner keeps its sequence: a replayed old seq stays stale
+    h.tick()
+    assert h.trip_and_reset(epoch=2)
+    assert h.send(h.c.hold_q, seq=1, epoch=2) == "rejected_stale"
+    assert h.send(h.c.hold_q, seq=2, epoch=2) == "applied"
 
 
 def test_limits_are_refused_and_the_command_does_not_move() -> None:
@@ -137,7 +167,7 @@ def test_safe_hold_decelerates_within_the_limit_holds_and_waits_for_reset() -> N
     assert h.send(held) == "rejected_mode"  # latched: no set-point until reset
     h.tick(100)
     assert np.array_equal(h.c.q_cmd, held)
-    assert h.c.command("reset", h.q)
+    assert h.c.command("reset", h.q, "servo_comm", 1)
     assert h.c.mode == "READY" and h.c.fault == "none"
     assert h.send(held + 1e-2) == "rejected_mode"  # the first set-point must be hold_q
     assert h.send(held) == "applied" and h.c.mode == "RUNNING"
@@ -169,15 +199,16 @@ def test_a_position_read_beyond_a_limit_is_held_at_the_limit() -> None:
     c = Controller(config())
     c.tick(np.array([1.00004, -0.2]))  # braking ended at the limit; the encoder reads past it
     assert c.mode == "READY" and c.hold_q.tolist() == [1.0, -0.2]
-    ok = c.accept_setpoint({"epoch": 1, "seq": 1, "q": c.hold_q.copy(), "qdot": np.zeros(2),
-                            "origin_ns": 5}, 7)
+    ok = c.accept_setpoint({"sender": "servo_comm", "epoch": 1, "seq": 1,
+                            "q": c.hold_q.copy(), "qdot": np.zeros(2), "origin_ns": 5}, 7)
     assert ok == "applied"  # the bumpless first set-point is one the limits accept
 
 
 def test_a_set_point_older_than_its_max_age_is_stale() -> None:
     c = Controller(config(max_age_s=0.02))
     c.tick(np.array([0.1, -0.2]))
-    old = {"epoch": 1, "seq": 1, "q": c.hold_q.copy(), "qdot": np.zeros(2), "origin_ns": 0}
+    old = {"sender": "servo_comm", "epoch": 1, "seq": 1, "q": c.hold_q.copy(),
+           "qdot": np.zeros(2), "origin_ns": 0}
     assert c.accept_setpoint(old, 20_000_001) == "rejected_stale"
     assert c.accept_setpoint({**old, "seq": 2}, 20_000_000) == "applied"  # at the bound
     assert c.counters.rejected_stale == 1

@@ -58,8 +58,9 @@ def clean_read(hw: Hardware, j: int) -> float:
 
 def setpoint(hw: Hardware, name: str, seq: int, q: np.ndarray | None = None) -> dict:
     c = hw.controllers[name]
-    return {"epoch": 1, "seq": seq, "q": c.hold_q.copy() if q is None else q,
-            "qdot": np.zeros(len(JOINTS[name])), "origin_ns": 1}
+    return {"sender": "servo_comm", "epoch": 1, "seq": seq,
+            "q": c.hold_q.copy() if q is None else q, "qdot": np.zeros(len(JOINTS[name])),
+            "origin_ns": 1}
 
 
 # --- sensor faults -----------------------------------------------------------------------------

@@ -94,7 +94,8 @@ class Driver:
                 qdot = a * w * math.sin(w * t)
             else:
                 continue
-            out[c] = {"epoch": 1, "seq": self.seq, "q": q, "qdot": qdot, "origin_ns": 0}
+            out[c] = {"sender": "servo_comm", "epoch": 1, "seq": self.seq, "q": q,
+                      "qdot": qdot, "origin_ns": 0}
         return out
 
     @staticmethod
@@ -141,7 +142,7 @@ def run(params: EmulatorParams, *machines: Machine) -> Iterator[tuple[int, list[
         modes = {c: x.mode for c, x in lead.controllers.items()}
         standstill = {c: x.standstill for c, x in lead.controllers.items()}
         for c, name in drive.commands(k, standstill, modes):
-            assert len({m.command(c, name) for m in machines}) == 1
+            assert len({m.command(c, name, "servo_comm", 1) for m in machines}) == 1
         hold = {c: x.hold_q.copy() for c, x in lead.controllers.items()}
         for c, sp in drive.setpoints(k, hold, modes).items():
             assert len({m.setpoint(c, sp, 0) for m in machines}) == 1, (k, c)

@@ -42,8 +42,8 @@ class Sender:
 
     def send(self, name: str, q: np.ndarray, qdot: np.ndarray) -> str:
         self.seq += 1
-        return self.hw.setpoint(name, {"epoch": 1, "seq": self.seq, "q": q, "qdot": qdot,
-                                       "origin_ns": 0}, 0)
+        return self.hw.setpoint(name, {"sender": "servo_comm", "epoch": 1, "seq": self.seq,
+                                       "q": q, "qdot": qdot, "origin_ns": 0}, 0)
 
     def run(self, ticks: int, goal: dict[str, np.ndarray],
             move: tuple[int, float, int] | None = None, start: int = 0) -> None:
@@ -126,7 +126,7 @@ def test_safe_hold_clears_the_integrator_and_a_reset_is_bumpless(trip: str) -> N
         assert not np.any(integral[JOINTS["puma"]])
     assert puma.standstill
     before = hw.state.q_meas[JOINTS["puma"]].copy()
-    assert hw.command("puma", "reset") and puma.mode == "READY"
+    assert hw.command("puma", "reset", "servo_comm", 1) and puma.mode == "READY"
     moved = np.zeros(6)
     for _ in range(1000):
         hw.tick()
