@@ -94,7 +94,9 @@ class PumaFingerForce:
 
     force_N: float = 5.0
     gap_m: float = 0.003
-    duration_s: float = 4.0
+    # long enough for the force loop to settle (~5 s from the start with servos that follow:
+    # docs/measurements.md, "Servo response"), so that the last second's error is the settled one
+    duration_s: float = 8.0
 
     def __post_init__(self) -> None:
         _require(self.force_N > 0, f"force_N must be > 0, got {self.force_N}")

@@ -40,7 +40,9 @@ def percentiles_us(values_ns: Sequence[float] | np.ndarray) -> dict[str, float]:
 class LatencyJoin:
     """Feed it the messages' timestamps (in any order); `summary()` joins them by origin."""
 
-    def __init__(self) -> None:
+    def __init__(self, window_ns: tuple[int, int] | None = None) -> None:
+        """`window_ns`: join only the cycles whose origin_ns lies within it (None: all)."""
+        self.window_ns = window_ns
         self.sent: dict[str, dict[int, int]] = {k: {} for k in ("sys", "setpoint", "ctrl")}
         self.applied: dict[int, int] = {}  # origin_ns -> controller receive time
 
@@ -63,8 +65,9 @@ class LatencyJoin:
 
     def samples(self) -> dict[str, np.ndarray]:
         """Per origin that completed the loop: end_to_end and every hop (ns arrays)."""
-        origins = [o for o in self.applied
-                   if all(o in self.sent[k] for k in ("sys", "setpoint", "ctrl"))]
+        lo, hi = self.window_ns or (0, 2**63)
+        origins = [o for o in self.applied if lo <= o <= hi
+                   and all(o in self.sent[k] for k in ("sys", "setpoint", "ctrl"))]
         o = np.array(sorted(origins), dtype=np.int64)
         sys_t = np.array([self.sent["sys"][x] for x in o], dtype=np.int64)
         sp_t = np.array([self.sent["setpoint"][x] for x in o], dtype=np.int64)

@@ -45,19 +45,17 @@ class ReportError(ValueError):
 
 def _read(path: Path, window_ns: tuple[int, int] | None = None) -> dict[str, Any]:
     """One pass over the recording: what the summary needs, grouped; the latency of the
-    cycles the recorder received within `window_ns` (time.time_ns(), the recorder's receive
-    times; None: all)."""
+    cycles whose origin lies within `window_ns` (None: all)."""
     diag: list[dict[str, Any]] = []
     servo: dict[str, list[tuple[int, list[float], list[float]]]] = {}
     setpoints: dict[int, dict[str, Any]] = {}
     forces: dict[int, list[float]] = {}
     status: dict[str, dict[str, Any]] = {}
     tasks: list[str] = []
-    join = LatencyJoin()
-    for topic, log_ns, m in reader.messages(path):
+    join = LatencyJoin(window_ns)
+    for topic, _, m in reader.messages(path):
         kind = topic.split("/", 2)[2]
-        if window_ns is None or window_ns[0] <= log_ns <= window_ns[1]:
-            join.add(topic, m)
+        join.add(topic, m)
         if kind == "sys/diag":
             diag.append(m)
         elif kind == "sys/setpoint":
@@ -152,7 +150,8 @@ def _runlog(rows: list[dict[str, Any]], setpoints: dict[int, dict[str, Any]],
 def summarise(path: Path, plots_dir: Path | None = None, cfg: config.Config | None = None,
               window_ns: tuple[int, int] | None = None) -> dict[str, Any]:
     """The run's summary from its recording; figures into `plots_dir` (None: none); the
-    latency over the cycles received within `window_ns` (None: the whole recording)."""
+    latency over the cycles whose origin_ns (their controller state's sampling time,
+    time.monotonic_ns() of the emulator's host) lies within `window_ns` (None: every one)."""
     if not path.exists():
         raise ReportError(f"{path}: no such recording")
     try:

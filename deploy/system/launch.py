@@ -103,6 +103,9 @@ class System:
     cpu_percent: dict[str, float] = field(default_factory=dict)
     switches_per_s: dict[str, dict[str, float]] = field(default_factory=dict)
     window_ns: tuple[int, int] = (0, 0)  # time.time_ns() at the mark and at the stop
+    # time.monotonic_ns() at the mark and at the stop: the control cycles the latency counts
+    # (a cycle's origin_ns is its controller state's sampling time on that clock)
+    cycles_ns: tuple[int, int] = (0, 0)
     mesh_dir: Path | None = None  # the peers' unix sockets (a 0700 directory) while running
     starts: dict[str, int] = field(default_factory=dict)  # how often each peer started
     sockets: dict[str, Path] = field(default_factory=dict)  # each peer's current socket
@@ -128,11 +131,9 @@ class System:
                                   ) from None
 
     def _write_pids(self) -> None:
-        path = self.out / "processes.json"
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps({name: p.pid for name, p in self.processes.items()}) + "\n",
-                       encoding="utf-8")
-        os.replace(tmp, path)  # `handarm inject` reads it: never half written
+        # `handarm inject` reads it
+        write_json(self.out / "processes.json",
+                   {name: p.pid for name, p in self.processes.items()})
 
     def restart(self, name: str) -> int:
         """Kill `name` if it still runs and start it again, its log continued; the new pid."""
@@ -253,6 +254,7 @@ class System:
         """From now on to the stop, each process's CPU use and context switches are measured
         (`cpu_percent`, `switches_per_s`, over `window_ns`)."""
         self.window_ns = (time.time_ns(), 0)
+        self.cycles_ns = (time.monotonic_ns(), 0)
         self.cpu_mark = {name: u for name, p in self.processes.items()
                          if (u := p.usage()) is not None}
 
@@ -262,6 +264,7 @@ class System:
             return
         marked, self.cpu_mark = self.cpu_mark, None
         self.window_ns = (self.window_ns[0], time.time_ns())
+        self.cycles_ns = (self.cycles_ns[0], time.monotonic_ns())
         for name, before in marked.items():
             p = self.processes.get(name)
             now = None if p is None or p.pid != before.pid else p.usage()
@@ -361,10 +364,9 @@ def launch(scenario: str, config_path: Path | None, overrides: Sequence[str], ou
         raise ValueError(f"--out {out}: holds a run already (a recording is never "
                          "overwritten): choose another directory")
     out.mkdir(parents=True, exist_ok=True)
-    (out / "launch.json").write_text(json.dumps({
+    write_json(out / "launch.json", {
         "scenario": scenario, "config": None if config_path is None else str(config_path),
-        "overrides": all_overrides, "task": to_toml(sc.task)}, indent=2) + "\n",
-        encoding="utf-8")
+        "overrides": all_overrides, "task": to_toml(sc.task)})
     stop = StopFlag().install()
     system = System(config_args, out, users=None if users is None else credentials.ensure(users),
                     tls=tls, mesh=cfg.bus.mesh, realtime=cfg.realtime)
@@ -378,7 +380,7 @@ def launch(scenario: str, config_path: Path | None, overrides: Sequence[str], ou
                 "pid": os.getpid(),  # what `handarm ctl` needs (the path, never a password)
                 "users": None if system.users is None else str(system.users),
                 "tls_ca": None if tls is None else str(tls.ca)}
-        (out / "launch.json").write_text(json.dumps(info, indent=2) + "\n", encoding="utf-8")
+        write_json(out / "launch.json", info)
         with session.open_session(system.session_config()) as zs:
             op = Operator(zs, cfg.bus.deployment, sender="operator/launch")
             try:
@@ -410,8 +412,8 @@ def launch(scenario: str, config_path: Path | None, overrides: Sequence[str], ou
         codes = system.stop()
     if system.recording.exists():
         try:
-            # the latency while the processes were measured: from healthy to the stop
-            window = system.window_ns if system.window_ns[1] else None
+            # the latency of the cycles while the processes were measured: healthy to stop
+            window = system.cycles_ns if system.cycles_ns[1] else None
             summary.update(report.summarise(system.recording, out if plots else None, cfg,
                                             window))
         except report.ReportError as e:
@@ -469,6 +471,15 @@ def timing_overrides(cfg: config.Config) -> list[str]:
         return []
     watchdog = min(max(cfg.emulator.watchdog_s, 4 * period), 0.2)
     return [f"emulator.setpoint_period_s={period!r}", f"emulator.watchdog_s={watchdog!r}"]
+
+
+def write_json(path: Path, obj: dict[str, Any]) -> None:
+    """`obj` as JSON into `path`, atomically (a temporary file, then a rename): `handarm ctl`,
+    `handarm inject` and the tests read these files while the launch runs, never half
+    written."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(obj, indent=2) + "\n", encoding="utf-8")
+    os.replace(tmp, path)
 
 
 def check_timing(cfg: config.Config) -> None:
