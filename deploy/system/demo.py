@@ -64,7 +64,8 @@ def bus_summary(runs: list[dict[str, Any]]) -> str:
         t, m, lat = r.get("tracking", {}), r.get("metrics", {}), r.get("latency_us", {})
         rec = r.get("recording", {})
         force = m.get("final_force_error_N")
-        hold = r.get("hold", {}).get("max_counts")
+        # in a force task the joints in contact hold what the force asks for: no hold error
+        hold = None if force is not None else r.get("hold", {}).get("max_counts")
         rows.append([
             r["scenario"], "ok" if r["ok"] else f"FAILED: {r['error']}",
             _mm(t.get("max_error_m")), _mm(t.get("measured_max_error_m")),
