@@ -564,6 +564,28 @@ def rogue_sessions(run: FaultRun) -> None:
     run.end(mark, settle_s=0.2)
 
 
+def foreign_epoch(run: FaultRun) -> None:
+    """One set-point at the Puma's current command, in servo_comm's name and with its login
+    but a newer epoch (a restarted or forged servo_comm): refused and counted
+    (rejected_foreign), never adopted; nothing is held."""
+    run.moving(1.0)
+    mark = run.begin("foreign epoch", "one ctrl/puma/setpoint as servo_comm, a newer epoch",
+                     counters={"rejected_foreign": 1})
+    d = run.cfg.bus.deployment
+    with run.session_as("servo_comm") as zs:
+        sub = zs.declare_subscriber(keys.key(d, keys.CTRL_STATE, "puma"))
+        state = codec.decode(msg.CONTROLLER_STATE, sub.recv().payload.to_bytes(),
+                             msg.CONTROLLER_JOINTS["puma"])
+        sub.undeclare()
+        forged = codec.Encoder(msg.SETPOINT, "servo_comm", joints=msg.CONTROLLER_JOINTS["puma"])
+        pub = zs.declare_publisher(keys.key(d, keys.CTRL_SETPOINT, "puma"))
+        pub.put(forged.encode({"controller": "puma", "q": state["q_cmd"],
+                               "qdot": [0.0] * len(state["q_cmd"])},
+                              origin_ns=state["origin_ns"]))
+        pub.undeclare()
+    run.end(mark, settle_s=1.0)
+
+
 def no_fault(run: FaultRun) -> None:
     """Lines back and forth for `run.soak_s` s: no fault may be detected."""
     run.moving(0.2)
@@ -589,7 +611,7 @@ SCENARIOS: dict[str, Callable[[FaultRun], None]] = {
     "burst-at": burst_at, "delay": delay, "jitter": jitter, "reorder": reorder,
     "duplicate": duplicate, "corrupt": corrupt, "infeasible": infeasible, "hostile": hostile,
     "reflex": reflex, "frozen": frozen, "sensors-silent": sensors_silent, "flood": flood,
-    "rogue-sessions": rogue_sessions,
+    "rogue-sessions": rogue_sessions, "foreign-epoch": foreign_epoch,
     **{f"kill-{n}": kill_restart(n) for n in ("kinematics", "force_acq", "servo_comm",
                                               "emulator")},
     "restart-cycles": restart_cycles,

@@ -74,7 +74,7 @@ def test_every_scenario_passes_and_nothing_is_wrongly_applied(
 def test_no_fault_and_tolerated_faults_raise_no_fault(run: dict[str, judge.Result]) -> None:
     for name in ("no fault", "random loss 5 %", "burst below the threshold", "delay and jitter",
                  "reorder", "duplicate", "corrupt", "infeasible commands",
-                 "hostile payloads", "rogue sessions", "between scenarios"):
+                 "hostile payloads", "rogue sessions", "foreign epoch", "between scenarios"):
         assert not run[name].detected, (name, run[name].detail)
 
 
@@ -93,6 +93,8 @@ def test_stale_reordered_duplicated_and_corrupted_commands_are_counted(
         assert _count(run[name], "rejected_stale") > 10, run[name].detail
     assert _count(run["delay beyond the max age"], "rejected_stale") >= 1
     assert _count(run["corrupt"], "rejected_invalid") > 10
+    # a forged servo_comm's one set-point (a newer epoch): refused as foreign, never adopted
+    assert _count(run["foreign epoch"], "rejected_foreign") == 1, run["foreign epoch"].detail
     # Every one of a fixed count was sent (at up to 1 kHz, slower on a loaded machine) and
     # the controllers counted at least 90 % of them refused (a DROP stream may lose a few).
     infeasible = run["infeasible commands"]
