@@ -20,70 +20,110 @@ import math
 import numpy as np
 from numba import njit
 
-from .rotations import rotvec_from_matrix, skew
+from .rotations import rotvec_from_matrix
 
 
 @njit(cache=True)
-def _mm3(A: np.ndarray, B: np.ndarray) -> np.ndarray:
-    C = np.empty((3, 3))
+def _mm3(A: np.ndarray, B: np.ndarray, out: np.ndarray) -> None:
+    """out = A @ B (3 x 3)."""
     for i in range(3):
         for j in range(3):
-            C[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
-    return C
+            out[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
 
 
 @njit(cache=True)
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    out = np.empty(3)
+def _cross(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
     out[0] = a[1] * b[2] - a[2] * b[1]
     out[1] = a[2] * b[0] - a[0] * b[2]
     out[2] = a[0] * b[1] - a[1] * b[0]
-    return out
 
 
 @njit(cache=True)
-def _tangent_projector(e: np.ndarray, length: float) -> np.ndarray:
-    """(I - e e^T) / length: the derivative of v / |v| with respect to v."""
-    D = np.empty((3, 3))
+def _skew(v: np.ndarray, out: np.ndarray) -> None:
+    """out = [v]x (rotations.skew, into a buffer)."""
+    out[0, 0] = out[1, 1] = out[2, 2] = 0.0
+    out[0, 1] = -v[2]
+    out[0, 2] = v[1]
+    out[1, 0] = v[2]
+    out[1, 2] = -v[0]
+    out[2, 0] = -v[1]
+    out[2, 1] = v[0]
+
+
+@njit(cache=True)
+def _tangent_projector(e: np.ndarray, length: float, out: np.ndarray) -> None:
+    """out = (I - e e^T) / length: the derivative of v / |v| with respect to v."""
     for i in range(3):
         for j in range(3):
-            D[i, j] = ((1.0 if i == j else 0.0) - e[i] * e[j]) / length
-    return D
+            out[i, j] = ((1.0 if i == j else 0.0) - e[i] * e[j]) / length
 
 
 @njit(cache=True)
 def grasp_map(p1: np.ndarray, p2: np.ndarray, p3: np.ndarray, x_out: np.ndarray,
               G_out: np.ndarray) -> None:
-    """Object task x_o (9) and its Jacobian G (9 x 9) with respect to [p1; p2; p3]."""
-    u = p2 - p1
-    w = p3 - p1
-    lu = math.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
-    ex = u / lu
-    nv = _cross(u, w)
-    ln = math.sqrt(nv[0] * nv[0] + nv[1] * nv[1] + nv[2] * nv[2])
-    ez = nv / ln
-    ey = _cross(ez, ex)
+    """Object task x_o (9) and its Jacobian G (9 x 9) with respect to [p1; p2; p3].
 
-    R = np.empty((3, 3))
+    The 3-vectors and 3 x 3 matrices of the derivation live in two scratch arrays: a call
+    allocates twice, not once per intermediate.
+    """
+    V = np.empty((6, 3))
+    u, w, ex, nv, ez, ey = V[0], V[1], V[2], V[3], V[4], V[5]
+    for i in range(3):
+        u[i] = p2[i] - p1[i]
+        w[i] = p3[i] - p1[i]
+    lu = math.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
+    for i in range(3):
+        ex[i] = u[i] / lu
+    _cross(u, w, nv)
+    ln = math.sqrt(nv[0] * nv[0] + nv[1] * nv[1] + nv[2] * nv[2])
+    for i in range(3):
+        ez[i] = nv[i] / ln
+    _cross(ez, ex, ey)
+
+    M = np.empty((17, 3, 3))
+    R, Dx, Dz, Sw, Su, Sx, Sy, Sz = M[0], M[1], M[2], M[3], M[4], M[5], M[6], M[7]
+    Zu, Zw, Yu, Yw, Mu, Mw, P, Q, T = (M[8], M[9], M[10], M[11], M[12], M[13], M[14], M[15],
+                                       M[16])
     for i in range(3):
         R[i, 0] = ex[i]
         R[i, 1] = ey[i]
         R[i, 2] = ez[i]
         x_out[i] = (p1[i] + p2[i] + p3[i]) / 3.0
-    rot = np.empty(3)
-    rotvec_from_matrix(R, rot)
-    x_out[3:6] = rot
+    rotvec_from_matrix(R, x_out[3:6])
 
     # Orientation rows: omega = Mu u_dot + Mw w_dot.
-    Dx = _tangent_projector(ex, lu)
-    Dz = _tangent_projector(ez, ln)
-    Zu = -_mm3(Dz, skew(w))
-    Zw = _mm3(Dz, skew(u))
-    Sx, Sy, Sz = skew(ex), skew(ey), skew(ez)
-    Yu = -_mm3(Sx, Zu) + _mm3(Sz, Dx)
-    Yw = -_mm3(Sx, Zw)
-    Mu = 0.5 * (_mm3(Sx, Dx) + _mm3(Sy, Yu) + _mm3(Sz, Zu))
-    Mw = 0.5 * (_mm3(Sy, Yw) + _mm3(Sz, Zw))
+    _tangent_projector(ex, lu, Dx)
+    _tangent_projector(ez, ln, Dz)
+    _skew(w, Sw)
+    _skew(u, Su)
+    _skew(ex, Sx)
+    _skew(ey, Sy)
+    _skew(ez, Sz)
+    _mm3(Dz, Sw, Zu)  # Zu = -Dz [w]x
+    for i in range(3):
+        for j in range(3):
+            Zu[i, j] = -Zu[i, j]
+    _mm3(Dz, Su, Zw)  # Zw = Dz [u]x
+    _mm3(Sx, Zu, P)  # Yu = -[ex]x Zu + [ez]x Dx
+    _mm3(Sz, Dx, Q)
+    for i in range(3):
+        for j in range(3):
+            Yu[i, j] = -P[i, j] + Q[i, j]
+    _mm3(Sx, Zw, Yw)  # Yw = -[ex]x Zw
+    for i in range(3):
+        for j in range(3):
+            Yw[i, j] = -Yw[i, j]
+    _mm3(Sx, Dx, P)  # Mu = ([ex]x Dx + [ey]x Yu + [ez]x Zu) / 2
+    _mm3(Sy, Yu, Q)
+    _mm3(Sz, Zu, T)
+    for i in range(3):
+        for j in range(3):
+            Mu[i, j] = 0.5 * (P[i, j] + Q[i, j] + T[i, j])
+    _mm3(Sy, Yw, P)  # Mw = ([ey]x Yw + [ez]x Zw) / 2
+    _mm3(Sz, Zw, Q)
+    for i in range(3):
+        for j in range(3):
+            Mw[i, j] = 0.5 * (P[i, j] + Q[i, j])
 
     G_out[:, :] = 0.0
     for i in range(3):
@@ -99,9 +139,10 @@ def grasp_map(p1: np.ndarray, p2: np.ndarray, p3: np.ndarray, x_out: np.ndarray,
     for r in range(3):
         a = r
         b = (r + 1) % 3
-        diff = pts[a] - pts[b]
-        dist = math.sqrt(diff[0] * diff[0] + diff[1] * diff[1] + diff[2] * diff[2])
+        pa, pb = pts[a], pts[b]
+        d0, d1, d2 = pa[0] - pb[0], pa[1] - pb[1], pa[2] - pb[2]
+        dist = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
         x_out[6 + r] = dist
-        for i in range(3):
-            G_out[6 + r, 3 * a + i] = diff[i] / dist
-            G_out[6 + r, 3 * b + i] = -diff[i] / dist
+        for i, diff in enumerate((d0, d1, d2)):
+            G_out[6 + r, 3 * a + i] = diff / dist
+            G_out[6 + r, 3 * b + i] = -diff / dist
