@@ -83,13 +83,30 @@ def _columns(J: np.ndarray, cols: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
-def _columns_times(J: np.ndarray, cols: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """J[:, cols] @ v."""
-    out = np.zeros(J.shape[0])
-    for r in range(J.shape[0]):
-        for i in range(cols.shape[0]):
-            out[r] += J[r, cols[i]] * v[i]
+def _take(v: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """v[at]."""
+    out = np.empty(at.shape[0])
+    for i in range(at.shape[0]):
+        out[i] = v[at[i]]
     return out
+
+
+@njit(cache=True)
+def _times(A: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """A @ v."""
+    out = np.zeros(A.shape[0])
+    for r in range(A.shape[0]):
+        for i in range(A.shape[1]):
+            out[r] += A[r, i] * v[i]
+    return out
+
+
+@njit(cache=True)
+def _add_at(qdot: np.ndarray, at: np.ndarray, a: float, v: np.ndarray) -> None:
+    """qdot[at] += a * v. A negated term is added with -a: (-a) v and a (-v) are the same
+    numbers."""
+    for i in range(at.shape[0]):
+        qdot[at[i]] += a * v[i]
 
 
 @njit(cache=True)
@@ -129,19 +146,20 @@ def add_null_space_terms(J: np.ndarray, qdot_A: np.ndarray, arm: np.ndarray,
     use_F, use_P = a1 > 0.0, a2 > 0.0 or a3 > 0.0
     if (use_F and not _exact(JF, sigma_threshold)) or (use_P and not _exact(JP, sigma_threshold)):
         return False
+    qdot_PA, qdot_FA = _take(qdot_A, arm), _take(qdot_A, finger)
     if use_F:  # qdot_N1 = [-qdot_PA;  J_F^+ J_P qdot_PA]
         QR, beta = _factor(JF)
-        finger_part = _pinv_times(JF, QR, beta, _columns_times(J, arm, qdot_A[arm]))
-        qdot[arm] += a1 * -qdot_A[arm]
-        qdot[finger] += a1 * finger_part
+        finger_part = _pinv_times(JF, QR, beta, _times(JP, qdot_PA))
+        _add_at(qdot, arm, -a1, qdot_PA)
+        _add_at(qdot, finger, a1, finger_part)
     if use_P:
         QR, beta = _factor(JP)
         if a2 > 0.0:  # qdot_N2 = [J_P^+ J_F qdot_FA;  -qdot_FA]
-            arm_part = _pinv_times(JP, QR, beta, _columns_times(J, finger, qdot_A[finger]))
-            qdot[arm] += a2 * arm_part
-            qdot[finger] += a2 * -qdot_A[finger]
+            arm_part = _pinv_times(JP, QR, beta, _times(JF, qdot_FA))
+            _add_at(qdot, arm, a2, arm_part)
+            _add_at(qdot, finger, -a2, qdot_FA)
         if a3 > 0.0:  # qdot_N3 = [-J_P^+ J_F v;  v]
-            arm_part = _pinv_times(JP, QR, beta, _columns_times(J, finger, finger_rate))
-            qdot[arm] += a3 * -arm_part
-            qdot[finger] += a3 * finger_rate
+            arm_part = _pinv_times(JP, QR, beta, _times(JF, finger_rate))
+            _add_at(qdot, arm, -a3, arm_part)
+            _add_at(qdot, finger, a3, finger_rate)
     return True
