@@ -30,14 +30,17 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 
-@dataclass(frozen=True)
-class GainInputs:
-    """What a gain policy may look at, one solver step."""
+class GainInputs(NamedTuple):
+    """What a gain policy may look at, one solver step.
+
+    GainInputs and LatchState are built at every solver step: immutable records as named
+    tuples, which are built in a fraction of a frozen dataclass's time.
+    """
 
     q_finger: np.ndarray
     threshold: np.ndarray  # (2, n_f) eq. 20 thresholds [low; high]
@@ -52,8 +55,7 @@ class GainInputs:
     dt: float
 
 
-@dataclass(frozen=True)
-class LatchState:
+class LatchState(NamedTuple):
     latched: bool = False
     alpha1: float = 1.0
 

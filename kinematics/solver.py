@@ -36,25 +36,31 @@
    lambda_n(c S) = lambda_n(S) / c); then joints are clipped so q + T qdot stays inside the
    limits (reported as `limited`; it breaks exactness, so it is the last line, not a control).
 
-The arithmetic runs in small numba kernels on the `Workspace` buffers (`_descent`,
-`_adaptive_gain`, `projectors.add_null_space_terms`, `_limit`); the model is used only through
-`model.kinematics`, `model.task_error` and its attributes, and the gain policy is any callable.
+A step is two compiled calls on the `Workspace` (Pinocchio's model/data split: the model is
+immutable, the workspace holds one caller's buffers) with the gain policy, any callable,
+between them: `_front` (the kinematics, the force loop, e, K_E e and J^T K_E e, the stuck test,
+lambda) and `_back` (qdot_A, the null-space terms, the velocity limits). Python keeps what
+needs numpy's LAPACK or a Python object: the escape's SVD, the damped inverses, eq. 8's dot
+products (numpy's, so that the feed-forward gain keeps its bits), the records returned. A model
+whose `kinematics` is not `Model.kinematics` (the Pinocchio peer of `handarm bench solver`) is
+evaluated by its own method, and the step goes on from its x and J.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import lru_cache
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
 from . import gains, projectors
-from .force import force_reference
 from .linalg import damped_pinv, symmetric_eigenvalues
-from .models.base import Model, ModelData, TaskLayout
-from .solver_params import SolverParams
+from .models.base import Model, ModelData, TaskLayout, evaluate
+from .rotations import orientation_error
+from .solver_params import LAMBDA_MODES, SolverParams
 
 
 @dataclass(frozen=True)
@@ -69,17 +75,19 @@ class Reference:
     segment: int = 0  # a new segment releases the alpha latch
 
 
-@dataclass(frozen=True)
-class SolverState:
-    latch: gains.LatchState = field(default_factory=gains.LatchState)
+# SolverState and Diagnostics are built at every step: immutable records as named tuples,
+# which are built in a fraction of a frozen dataclass's time.
+
+
+class SolverState(NamedTuple):
+    latch: gains.LatchState = gains.LatchState()
     segment: int = 0
     force_integral: np.ndarray | None = None
     stuck_steps: int = 0
     escape: np.ndarray | None = None  # the last escape velocity while stuck
 
 
-@dataclass(frozen=True)
-class Diagnostics:
+class Diagnostics(NamedTuple):
     x: np.ndarray  # measured task position f(q) (m,)
     e: np.ndarray  # task error (m,)
     e_norm: float  # |e| over motion rows
@@ -90,26 +98,123 @@ class Diagnostics:
     damped: bool  # a damped inverse acted this step
     velocity_scale: float  # <= 1
     limited: bool  # a joint was clipped at its limit
-    x_ref: np.ndarray = field(repr=False)  # reference after the force loop
+    x_ref: np.ndarray  # reference after the force loop
 
 
-@dataclass
+_UNLATCHED = gains.LatchState()
+
+# The model's index tables, one int64 array (`Workspace.tables`): a header, then parent,
+# tip_parent, ancestor (K x n, 0/1), the point task's axes, arm, finger.
+_KIND, _N, _TIPS, _M, _ARM, _FINGER, _AXES, _ORIENTATION, _ORIENTATION_ROWS = range(9)
+_HEADER = 9
+
+# The gains, one float64 array (`Workspace.gains`): these scalars, then the diagonals of K_E
+# (m) and S (n).
+(_DT, _MODE, _LAM, _STEP_CAP, _STUCK_RATIO, _STUCK_ERROR, _SIGMA_THRESHOLD, _POSTURE_GAIN,
+ _VELOCITY_LIMITS, _K_F, _FORCE_KI, _FORCE_LEAD) = range(12)
+_GAINS = 12
+_ADAPTIVE = LAMBDA_MODES.index("adaptive")
+
+# What the compiled calls report.
+_OK, _Q_NOT_FINITE, _REFERENCE_NOT_FINITE, _DAMPED, _QDOT_NOT_FINITE = range(5)
+
+
+@njit(cache=True)
+def _model_tables(tables: np.ndarray, constants: np.ndarray) -> tuple:
+    """The views of `Workspace.tables` and `Workspace.constants` (`_pack_model`)."""
+    n, k, na, nf, npoint = (tables[_N], tables[_TIPS], tables[_ARM], tables[_FINGER],
+                            tables[_AXES])
+    o = _HEADER
+    parent = tables[o:o + n]
+    o += n
+    tip_parent = tables[o:o + k]
+    o += k
+    ancestor = tables[o:o + k * n].reshape((k, n))
+    o += k * n
+    point_axes = tables[o:o + npoint]
+    o += npoint
+    arm = tables[o:o + na]
+    finger = tables[o + na:o + na + nf]
+    c = 0
+    dh = constants[c:c + 4 * n].reshape((n, 4))
+    c += 4 * n
+    pre = constants[c:c + 16 * n].reshape((n, 4, 4))
+    c += 16 * n
+    tip_tool = constants[c:c + 16 * k].reshape((k, 4, 4))
+    c += 16 * k
+    qlim = constants[c:c + 2 * n].reshape((2, n))
+    c += 2 * n
+    qdot_max = constants[c:c + n]
+    return parent, tip_parent, ancestor, point_axes, arm, finger, dh, pre, tip_tool, qlim, qdot_max
+
+
+@njit(cache=True)
+def _buffer_size(n: int, k: int, m: int, n_finger: int) -> int:
+    return 32 * n + 16 * k + m + m * n + m + 3 * n + n_finger
+
+
+@njit(cache=True)
+def _buffers(buffer: np.ndarray, n: int, k: int, m: int, n_finger: int) -> tuple:
+    """The step's buffers, slices of one array: axes, frames, tips (a ModelData's), x, J,
+    K_E e, g = J^T K_E e, the descent direction S g, qdot_A, eq. 19's rate."""
+    o = 0
+    axes = buffer[o:o + 16 * n].reshape((n, 4, 4))
+    o += 16 * n
+    frames = buffer[o:o + 16 * n].reshape((n, 4, 4))
+    o += 16 * n
+    tips = buffer[o:o + 16 * k].reshape((k, 4, 4))
+    o += 16 * k
+    x = buffer[o:o + m]
+    o += m
+    J = buffer[o:o + m * n].reshape((m, n))
+    o += m * n
+    Ke = buffer[o:o + m]
+    o += m
+    g = buffer[o:o + n]
+    o += n
+    direction = buffer[o:o + n]
+    o += n
+    qdot_A = buffer[o:o + n]
+    o += n
+    rate = buffer[o:o + n_finger]
+    return axes, frames, tips, x, J, Ke, g, direction, qdot_A, rate
+
+
+@dataclass(slots=True, eq=False)
 class Workspace:
-    """Per-caller buffers (Pinocchio-style data) for one model.
+    """Per-caller buffers (Pinocchio-style data) for one model, and the model's and the
+    gains' numbers packed for the compiled calls.
 
-    The compiled kernels allocate their own small temporaries: inside numba an allocation
-    costs less than passing one more array into a kernel.
+    Each array passed into a compiled call costs 50-180 ns of dispatch, so the calls take a
+    few flat arrays: `tables` (the model's indices), `constants` (its geometry and limits),
+    `buffer` (the step's buffers: `data` and the views below are slices of it, `_buffers`) and
+    `gains` (the solver parameters, packed again only when `params` is another object).
+    Inside numba an allocation costs less than one more argument: the kernels allocate their
+    small temporaries there.
     """
 
     data: ModelData
+    fused: bool  # Model.kinematics: evaluated inside the compiled call
+    tables: np.ndarray
+    constants: np.ndarray
+    buffer: np.ndarray
+    x: np.ndarray
+    J: np.ndarray
+    Ke: np.ndarray  # K_E e
+    g: np.ndarray  # J^T K_E e
+    qdot_A: np.ndarray
+    rate: np.ndarray  # eq. 19's K (q_Fd - q_F)
+    finger: np.ndarray
     finger_threshold: np.ndarray  # (2, n_f) eq. 20 thresholds of the finger joints
     finger_qlim: np.ndarray  # (2, n_f)
     finger_q0: np.ndarray  # (n_f,) eq. 19's default q_Fd: the model's start posture
-    all_rows: np.ndarray  # (m,) True: the motion rows without a force reference
-    ones: np.ndarray  # (n,) S_n = I
-    Ke: np.ndarray  # (m,) K_E e
-    g: np.ndarray  # (n,) J^T K_E e
-    direction: np.ndarray  # (n,) S J^T K_E e
+    no_escape: np.ndarray  # (n,) zeros: the escape argument while not stuck
+    null_space: bool  # the model has arm and finger joints: the alpha terms apply
+    params: SolverParams | None = None  # what `gains` and the fields below were packed from
+    gains: np.ndarray | None = None
+    policy: gains.GainPolicy | None = None
+    policy_constants: tuple[float, ...] = ()  # GainInputs' fields after e_norm
+    feedforward: bool = False
 
 
 def _read_only(a: np.ndarray) -> np.ndarray:
@@ -117,15 +222,42 @@ def _read_only(a: np.ndarray) -> np.ndarray:
     return a
 
 
+def _pack_model(model: Model) -> tuple[np.ndarray, np.ndarray]:
+    """(tables, constants) of `_model_tables`."""
+    layout = model.layout
+    orientation = layout.orientation
+    if orientation and orientation != tuple(range(orientation[0], orientation[0] + 3)):
+        raise ValueError(f"model {model.name}: orientation rows must be 3 consecutive rows")
+    header = np.zeros(_HEADER, dtype=np.int64)
+    header[[_KIND, _N, _TIPS, _M, _ARM, _FINGER, _AXES]] = (
+        int(model.kind), model.n, len(model.tip_parent), model.m, len(model.arm),
+        len(model.finger), len(layout.position))
+    header[_ORIENTATION] = orientation[0] if orientation else 0
+    header[_ORIENTATION_ROWS] = len(orientation)
+    tables = np.concatenate([header, model.parent, model.tip_parent,
+                             model.ancestor.ravel().astype(np.int64),
+                             np.asarray(layout.position, dtype=np.int64), model.arm,
+                             model.finger])
+    constants = np.concatenate([model.dh.ravel(), model.pre.ravel(), model.tip_tool.ravel(),
+                                model.qlim.ravel(), model.qdot_max])
+    return _read_only(tables), _read_only(constants)
+
+
 def make_workspace(model: Model) -> Workspace:
-    n, m = model.n, model.m
+    n, m, k, nf = model.n, model.m, len(model.tip_parent), len(model.finger)
+    tables, constants = _pack_model(model)
+    buffer = np.zeros(_buffer_size(n, k, m, nf))
+    axes, frames, tips, x, J, Ke, g, _, qdot_A, rate = _buffers(buffer, n, k, m, nf)
+    fused = type(model).kinematics is Model.kinematics
+    data = ModelData(axes=axes, frames=frames, tips=tips, x=x, J=J) if fused else \
+        model.make_data()
     return Workspace(
-        data=model.make_data(),
+        data=data, fused=fused, tables=tables, constants=constants, buffer=buffer, x=x, J=J,
+        Ke=Ke, g=g, qdot_A=qdot_A, rate=rate, finger=model.finger,
         finger_threshold=_read_only(model.threshold[:, model.finger]),
         finger_qlim=_read_only(model.qlim[:, model.finger]),
-        finger_q0=_read_only(model.q0[model.finger]),
-        all_rows=_read_only(np.ones(m, dtype=bool)), ones=_read_only(np.ones(n)),
-        Ke=np.zeros(m), g=np.zeros(n), direction=np.zeros(n))
+        finger_q0=_read_only(model.q0[model.finger]), no_escape=_read_only(np.zeros(n)),
+        null_space=len(model.arm) > 0 and nf > 0)
 
 
 @lru_cache(maxsize=64)
@@ -135,6 +267,26 @@ def _task_stiffness(layout: TaskLayout, K_E: float, orientation_length_m: float)
     if layout.orientation:
         weights[list(layout.orientation)] *= orientation_length_m**2
     return _read_only(weights)
+
+
+def _use_params(model: Model, ws: Workspace, params: SolverParams) -> None:
+    """Pack `params` into the workspace (once per SolverParams object)."""
+    S = np.ones(model.n) if params.S is None else np.asarray(params.S, dtype=float)
+    if S.shape != (model.n,):
+        raise ValueError(f"S has {S.size} entries, model {model.name} has {model.n} joints")
+    scalars = np.zeros(_GAINS)
+    scalars[[_DT, _MODE, _LAM, _STEP_CAP, _STUCK_RATIO, _STUCK_ERROR, _SIGMA_THRESHOLD,
+             _POSTURE_GAIN, _VELOCITY_LIMITS, _K_F, _FORCE_KI, _FORCE_LEAD]] = (
+        params.dt, LAMBDA_MODES.index(params.lambda_mode), params.lam, params.step_cap,
+        params.stuck_ratio, params.stuck_error_m, params.sigma_threshold, params.posture_gain,
+        float(params.velocity_limits), params.K_F, params.force_ki, params.force_lead_m)
+    K_E = _task_stiffness(model.layout, params.K_E, params.orientation_length_m)
+    ws.gains = _read_only(np.concatenate([scalars, K_E, S]))
+    ws.policy = gains.policy(params.behaviour)
+    ws.policy_constants = (params.e_max, params.mu, params.nu, params.beta, params.gamma,
+                           params.handover_time_s, params.dt)
+    ws.feedforward = params.lambda_mode == "feedforward"
+    ws.params = params
 
 
 @njit(cache=True)
@@ -203,17 +355,101 @@ def _adaptive_gain(J: np.ndarray, g: np.ndarray, S: np.ndarray, K_E: np.ndarray,
     return lam
 
 
-def _lambda(params: SolverParams, J: np.ndarray, Ke: np.ndarray, g: np.ndarray,
-            xdot: np.ndarray | None, K_E: np.ndarray, ws: Workspace,
-            ) -> tuple[float, np.ndarray]:
-    if params.lambda_mode == "fixed":
-        return params.lam, g
-    if params.lambda_mode == "feedforward":
-        ff = 0.0 if xdot is None else float(Ke @ xdot) / (float(g @ g) + params.ff_eps)
-        return params.lam + ff, g
-    S = ws.ones if params.S is None else np.asarray(params.S, dtype=float)
-    lam = _adaptive_gain(J, g, S, K_E, params.dt, params.step_cap, ws.direction)
-    return lam, ws.direction
+@njit(cache=True)
+def _force_loop(x_ref: np.ndarray, x: np.ndarray, z: np.ndarray, F_d: np.ndarray,
+                F: np.ndarray, axes: np.ndarray, K_F: float, ki: float, dt: float,
+                lead_m: float, z_out: np.ndarray) -> None:
+    """`force.force_reference` in place on x_ref's force rows (its anchor), the new integral
+    into z_out: the same arithmetic, row by row (np.clip's order: max with lo, then min with
+    hi, a NaN kept)."""
+    rate = dt * ki
+    for i in range(x_ref.shape[0]):
+        if not axes[i]:
+            z_out[i] = 0.0
+            continue
+        e_F = F_d[i] - F[i]
+        zi = z[i] + rate * e_F
+        anchor = x_ref[i]
+        ref = anchor - K_F * (e_F + zi)
+        lo, hi = x[i] - lead_m, x[i] + lead_m
+        clamped = ref if math.isnan(ref) or ref > lo else lo
+        clamped = clamped if math.isnan(clamped) or clamped < hi else hi
+        if clamped != ref:  # the integral stops winding up while the reference is clamped
+            zi = (anchor - clamped) / K_F - e_F
+        x_ref[i] = clamped
+        z_out[i] = zi
+
+
+@njit(cache=True)
+def _front_kernel(tables: np.ndarray, constants: np.ndarray, gain: np.ndarray,
+                  buffer: np.ndarray, fused: bool, q: np.ndarray, x_ref: np.ndarray,
+                  force: bool, F_d: np.ndarray, F: np.ndarray, axes: np.ndarray,
+                  z: np.ndarray, z_out: np.ndarray, out: np.ndarray,
+                  ) -> tuple[int, float, float, bool]:
+    """Steps 1-3 and lambda: (status, |e| over the motion rows, lambda, stuck).
+
+    x and J come from the model's kinematics (fused) or are in the buffer already; out
+    receives [qdot (left for `_back`); x; e]. Feed-forward lambda is left at params.lam, its
+    direction g: the caller adds eq. 8's term.
+    """
+    if not _all_finite(q):
+        return _Q_NOT_FINITE, 0.0, 0.0, False
+    (parent, tip_parent, ancestor, point_axes, _, _, dh, pre, tip_tool, _,
+     _) = _model_tables(tables, constants)
+    n, m = tables[_N], tables[_M]
+    joint_axes, frames, tips, x, J, Ke, g, direction, _, _ = _buffers(
+        buffer, n, tables[_TIPS], m, tables[_FINGER])
+    if fused:
+        evaluate(tables[_KIND], dh, parent, pre, tip_parent, tip_tool, ancestor, point_axes,
+                  q, joint_axes, frames, tips, x, J)
+    motion_rows = np.ones(m, dtype=np.bool_)
+    if force:
+        _force_loop(x_ref, x, z, F_d, F, axes, gain[_K_F], gain[_FORCE_KI], gain[_DT],
+                    gain[_FORCE_LEAD], z_out)
+        for r in range(m):
+            motion_rows[r] = not axes[r]
+    if not _all_finite(x_ref):
+        return _REFERENCE_NOT_FINITE, 0.0, 0.0, False
+    # e = x_ref - x, orientation rows as log(R_d R^T) (Model.task_error).
+    e = out[n + m:]
+    for r in range(m):
+        out[n + r] = x[r]
+        e[r] = x_ref[r] - x[r]
+    o, rows = tables[_ORIENTATION], tables[_ORIENTATION_ROWS]
+    if rows:
+        orientation_error(x_ref[o:o + rows], x[o:o + rows], e[o:o + rows])
+    K_E = gain[_GAINS:_GAINS + m]
+    e_norm, full_e_norm, Ke_norm, g_norm, J_norm = _descent(J, e, K_E, motion_rows, Ke, g)
+    # Stuck: K_E e in Null(J^T).
+    stuck = (full_e_norm > gain[_STUCK_ERROR]
+             and g_norm <= gain[_STUCK_RATIO] * J_norm * Ke_norm)
+    if gain[_MODE] == _ADAPTIVE:
+        lam = _adaptive_gain(J, g, gain[_GAINS + m:], K_E, gain[_DT], gain[_STEP_CAP],
+                             direction)
+    else:
+        lam = gain[_LAM]
+        direction[:] = g
+    return _OK, e_norm, lam, stuck
+
+
+@njit(cache=True)
+def _front(tables: np.ndarray, constants: np.ndarray, gain: np.ndarray, buffer: np.ndarray,
+           fused: bool, q: np.ndarray, x_ref: np.ndarray, out: np.ndarray,
+           ) -> tuple[int, float, float, bool]:
+    """`_front_kernel` without a force reference."""
+    no_rows = np.zeros(0)
+    return _front_kernel(tables, constants, gain, buffer, fused, q, x_ref, False, no_rows,
+                         no_rows, np.zeros(0, dtype=np.bool_), no_rows, no_rows, out)
+
+
+@njit(cache=True)
+def _front_force(tables: np.ndarray, constants: np.ndarray, gain: np.ndarray,
+                 buffer: np.ndarray, fused: bool, q: np.ndarray, x_ref: np.ndarray,
+                 F_d: np.ndarray, F: np.ndarray, axes: np.ndarray, z: np.ndarray,
+                 z_out: np.ndarray, out: np.ndarray) -> tuple[int, float, float, bool]:
+    """`_front_kernel` with the force loop on the rows `axes`."""
+    return _front_kernel(tables, constants, gain, buffer, fused, q, x_ref, True, F_d, F, axes,
+                         z, z_out, out)
 
 
 @njit(cache=True)
@@ -242,6 +478,40 @@ def _limit(qdot: np.ndarray, q: np.ndarray, qlim: np.ndarray, qdot_max: np.ndarr
             hi = max((qlim[1, i] - q[i]) / dt, 0.0)
             qdot[i] = min(max(qdot[i], lo), hi)
     return scale, limited
+
+
+@njit(cache=True)
+def _back(tables: np.ndarray, constants: np.ndarray, gain: np.ndarray, buffer: np.ndarray,
+          q: np.ndarray, q_Fd: np.ndarray, out: np.ndarray, lam: float, a1: float, a2: float,
+          a3: float, stuck: bool, escape: np.ndarray) -> tuple[int, float, bool]:
+    """qdot_A = lam S g, steps 4 (the compiled null-space terms) and 5 into out[:n];
+    returns (status, velocity scale, limited).
+
+    _DAMPED: a J^+ the terms need would be damped; out[:n] holds qdot_A and the caller goes on
+    with the damped inverses.
+    """
+    _, _, _, _, arm, finger, _, _, _, qlim, qdot_max = _model_tables(tables, constants)
+    n, nf = tables[_N], tables[_FINGER]
+    _, _, _, _, J, _, _, direction, qdot_A, rate = _buffers(buffer, n, tables[_TIPS],
+                                                              tables[_M], nf)
+    qdot = out[:n]
+    for i in range(n):
+        qdot_A[i] = lam * direction[i]
+        qdot[i] = qdot_A[i]
+    if arm.shape[0] and nf and (a1 > 0.0 or a2 > 0.0 or a3 > 0.0):
+        posture_gain = gain[_POSTURE_GAIN]
+        for i in range(nf):
+            rate[i] = posture_gain * (q_Fd[i] - q[finger[i]])
+        if not projectors.add_null_space_terms(J, qdot_A, arm, finger, a1, a2, a3, rate,
+                                               gain[_SIGMA_THRESHOLD], qdot):
+            return _DAMPED, 1.0, False
+    if stuck:
+        for i in range(n):
+            qdot[i] += escape[i]
+    scale, limited = _limit(qdot, q, qlim, qdot_max, gain[_DT], gain[_VELOCITY_LIMITS] != 0.0)
+    if not _all_finite(qdot):
+        return _QDOT_NOT_FINITE, scale, limited
+    return _OK, scale, limited
 
 
 def _add_damped_null_space_terms(J: np.ndarray, qdot_A: np.ndarray, arm: np.ndarray,
@@ -280,76 +550,82 @@ def _escape(model: Model, J: np.ndarray, q: np.ndarray, speed: float,
 def step(model: Model, state: SolverState, q: np.ndarray, reference: Reference,
          measured_force: np.ndarray | None, params: SolverParams,
          workspace: Workspace | None = None) -> tuple[np.ndarray, SolverState, Diagnostics]:
-    """One solver step; returns (qdot, new state, diagnostics). No hidden state."""
-    if not _all_finite(q):
-        raise ValueError("joint state holds a non-finite value")
-    ws = workspace or make_workspace(model)
-    x, J = model.kinematics(q, ws.data)
-    m = len(x)
-    K_E = _task_stiffness(model.layout, params.K_E, params.orientation_length_m)
-
-    # Force loop: the reference of the force rows.
+    """One solver step; returns (qdot, new state, diagnostics). No hidden state: the
+    workspace holds buffers and what it packed from the model and `params`."""
+    ws = make_workspace(model) if workspace is None else workspace
+    if params is not ws.params:
+        _use_params(model, ws, params)
+    n, m = ws.qdot_A.shape[0], ws.x.shape[0]
     x_ref = np.array(reference.x, dtype=float)
+    if x_ref.shape != (m,):
+        raise ValueError(f"reference x has shape {x_ref.shape}, expected ({m},)")
+    out = np.empty(n + 2 * m)  # qdot, x, e
+    if not ws.fused:
+        if not _all_finite(q):
+            raise ValueError("joint state holds a non-finite value")
+        x, J = model.kinematics(q, ws.data)
+        ws.x[:] = x
+        ws.J[:] = J
     integral = state.force_integral if state.force_integral is not None else np.zeros(m)
-    motion_rows = ws.all_rows
-    if reference.force is not None:
+    if reference.force is None:
+        status, e_norm, lam, stuck = _front(ws.tables, ws.constants, ws.gains, ws.buffer,
+                                            ws.fused, q, x_ref, out)
+    else:
         if measured_force is None:
             raise ValueError("a force reference needs a measured force")
-        axes = np.asarray(reference.force_axes, dtype=bool)
-        force_x, integral = force_reference(x_ref, x, integral, reference.force,
-                                            measured_force, axes, params.K_F, params.force_ki,
-                                            params.dt, params.force_lead_m)
-        x_ref = np.where(axes, force_x, x_ref)
-        motion_rows = ~axes
-    if not _all_finite(x_ref):
+        F_d, F = (np.ascontiguousarray(reference.force, dtype=float),
+                  np.ascontiguousarray(measured_force, dtype=float))
+        axes = np.ascontiguousarray(reference.force_axes, dtype=bool)
+        z_in, integral = integral, np.empty(m)
+        if not F_d.shape == F.shape == axes.shape == z_in.shape == (m,):
+            raise ValueError(f"force reference, measured force, force axes and the force "
+                             f"integral need shape ({m},)")
+        status, e_norm, lam, stuck = _front_force(
+            ws.tables, ws.constants, ws.gains, ws.buffer, ws.fused, q, x_ref, F_d, F, axes,
+            z_in, integral, out)
+    if status == _Q_NOT_FINITE:
+        raise ValueError("joint state holds a non-finite value")
+    if status == _REFERENCE_NOT_FINITE:
         raise ValueError("reference holds a non-finite value")
-
-    e = model.task_error(x_ref, x)
-    Ke, g = ws.Ke, ws.g
-    e_norm, full_e_norm, Ke_norm, g_norm, J_norm = _descent(J, e, K_E, motion_rows, Ke, g)
-
-    # Stuck: K_E e in Null(J^T).
-    stuck = full_e_norm > params.stuck_error_m and g_norm <= params.stuck_ratio * J_norm * Ke_norm
-
-    lam, direction = _lambda(params, J, Ke, g, reference.xdot, K_E, ws)
-    qdot_A = lam * direction
+    if ws.feedforward and reference.xdot is not None:
+        g = ws.g
+        lam += float(ws.Ke @ reference.xdot) / (float(g @ g) + params.ff_eps)
 
     # Behaviour: alpha gains and null-space terms.
-    new_segment = reference.segment != state.segment
-    latch = gains.LatchState() if new_segment else state.latch
-    arm, finger = model.arm, model.finger
-    damped = False
+    latch = _UNLATCHED if reference.segment != state.segment else state.latch
     alphas: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    qdot = qdot_A.copy()
-    if len(arm) and len(finger):
-        inputs = gains.GainInputs(
-            q_finger=q[finger], threshold=ws.finger_threshold, qlim=ws.finger_qlim,
-            e_norm=e_norm, e_max=params.e_max, mu=params.mu, nu=params.nu, beta=params.beta,
-            gamma=params.gamma, handover_time_s=params.handover_time_s, dt=params.dt)
-        alphas, latch = gains.policy(params.behaviour)(inputs, latch)
-        a1, a2, a3 = alphas
-        if a1 > 0.0 or a2 > 0.0 or a3 > 0.0:
-            q_Fd = ws.finger_q0 if reference.q_finger is None else reference.q_finger
-            rate = np.asarray(params.posture_gain * (q_Fd - q[finger]), dtype=float)
-            if not projectors.add_null_space_terms(J, qdot_A, arm, finger, a1, a2, a3, rate,
-                                                   params.sigma_threshold, qdot):
-                damped = _add_damped_null_space_terms(J, qdot_A, arm, finger, alphas, rate,
-                                                      params, qdot)
-
-    escape = None
-    if stuck:
-        escape = _escape(model, J, q, params.escape_speed, state.escape)
-        qdot += escape
-
-    scale, limited = _limit(qdot, q, model.qlim, model.qdot_max, params.dt,
-                            params.velocity_limits)
-    if not _all_finite(qdot):
+    if ws.null_space:
+        inputs = gains.GainInputs(q[ws.finger], ws.finger_threshold, ws.finger_qlim, e_norm,
+                                  *ws.policy_constants)
+        alphas, latch = ws.policy(inputs, latch)
+    a1, a2, a3 = alphas
+    q_Fd = ws.finger_q0
+    if reference.q_finger is not None:
+        q_Fd = np.ascontiguousarray(reference.q_finger, dtype=float)
+        if q_Fd.shape != ws.finger_q0.shape:
+            raise ValueError(f"q_finger has shape {q_Fd.shape}, expected "
+                             f"{ws.finger_q0.shape}")
+    escape = _escape(model, ws.J, q, params.escape_speed, state.escape) if stuck else None
+    status, scale, limited = _back(ws.tables, ws.constants, ws.gains, ws.buffer, q, q_Fd, out,
+                                   lam, a1, a2, a3, stuck,
+                                   ws.no_escape if escape is None else escape)
+    qdot = out[:n]
+    damped = False
+    if status == _DAMPED:
+        damped = _add_damped_null_space_terms(ws.J, ws.qdot_A, model.arm, model.finger, alphas,
+                                              ws.rate, params, qdot)
+        if escape is not None:
+            qdot += escape
+        scale, limited = _limit(qdot, q, model.qlim, model.qdot_max, params.dt,
+                                params.velocity_limits)
+        if not _all_finite(qdot):
+            status = _QDOT_NOT_FINITE
+    if status == _QDOT_NOT_FINITE:
         raise FloatingPointError("solver produced a non-finite joint velocity")
-    new_state = SolverState(latch=latch, segment=reference.segment, force_integral=integral,
-                            stuck_steps=state.stuck_steps + 1 if stuck else 0, escape=escape)
-    diag = Diagnostics(x=x.copy(), e=e.copy(), e_norm=e_norm, alpha=alphas, lam=lam,
-                       latched=latch.latched, stuck=stuck, damped=damped,
-                       velocity_scale=scale, limited=limited, x_ref=x_ref)
+    new_state = SolverState(latch, reference.segment, integral,
+                            state.stuck_steps + 1 if stuck else 0, escape)
+    diag = Diagnostics(out[n:n + m], out[n + m:], e_norm, alphas, lam, latch.latched, stuck,
+                       damped, scale, limited, x_ref)
     return qdot, new_state, diag
 
 

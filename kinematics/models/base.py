@@ -146,9 +146,9 @@ class Model:
 
     def kinematics(self, q: np.ndarray, data: ModelData) -> tuple[np.ndarray, np.ndarray]:
         """x = f(q) and J = df/dq (analytic) into data.x, data.J; returns both (the buffers)."""
-        _evaluate(int(self.kind), self.dh, self.parent, self.pre, self.tip_parent, self.tip_tool,
-                  self.ancestor, np.asarray(self.layout.position, dtype=np.int64), q,
-                  data.axes, data.frames, data.tips, data.x, data.J)
+        evaluate(int(self.kind), self.dh, self.parent, self.pre, self.tip_parent, self.tip_tool,
+                 self.ancestor, np.asarray(self.layout.position, dtype=np.int64), q,
+                 data.axes, data.frames, data.tips, data.x, data.J)
         return data.x, data.J
 
     def task(self, q: np.ndarray) -> np.ndarray:
@@ -200,10 +200,12 @@ class Model:
 
 
 @njit(cache=True)
-def _evaluate(kind: int, dh: np.ndarray, parent: np.ndarray, pre: np.ndarray,
-              tip_parent: np.ndarray, tip_tool: np.ndarray, ancestor: np.ndarray,
-              point_axes: np.ndarray, q: np.ndarray, axes: np.ndarray, frames: np.ndarray,
-              tips: np.ndarray, x: np.ndarray, J: np.ndarray) -> None:
+def evaluate(kind: int, dh: np.ndarray, parent: np.ndarray, pre: np.ndarray,
+             tip_parent: np.ndarray, tip_tool: np.ndarray, ancestor: np.ndarray,
+             point_axes: np.ndarray, q: np.ndarray, axes: np.ndarray, frames: np.ndarray,
+             tips: np.ndarray, x: np.ndarray, J: np.ndarray) -> None:
+    """x = f(q) and J into x, J, the frames into axes, frames, tips (`Model.kinematics`; the
+    solver's compiled step calls it too)."""
     tree.forward(dh, parent, pre, tip_parent, tip_tool, q, axes, frames, tips)
     n = dh.shape[0]
     if kind == 0:  # POINT
