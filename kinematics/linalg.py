@@ -9,8 +9,9 @@ Moore-Penrose inverse, and the solver step, which only applies it to a vector or
 compiled kernels below instead: `sigma_min_above` decides (Cholesky of the smaller Gram matrix
 minus threshold^2 I) and `pinv_factor` / `pinv_apply` apply A^+ through a Householder QR
 (accurate to eps cond(A), like the SVD; the normal equations would square the condition).
-The kernels are written as loops: numba's matrix products and linear algebra need SciPy's
-BLAS/LAPACK, which this project does not depend on.
+`largest_eigenvalue` gives the bound of the solver's adaptive gain. The kernels are written as
+loops: numba's matrix products and linear algebra need SciPy's BLAS/LAPACK, which this project
+does not depend on.
 """
 
 from __future__ import annotations
@@ -44,12 +45,10 @@ def damped_pinv(A: np.ndarray, threshold: float, damping_max: float) -> DampedIn
 
 
 @njit(cache=True)
-def symmetric_eigenvalues(A: np.ndarray, d: np.ndarray, e: np.ndarray) -> None:
-    """Eigenvalues (unsorted) of the symmetric matrix A into d; A and e are overwritten.
-
-    Householder reduction to tridiagonal form, then implicit QL with Wilkinson shifts (the
-    dsytrd + dsterf route of LAPACK's eigvalsh). Only A's lower triangle is read.
-    """
+def _tridiagonalize(A: np.ndarray, d: np.ndarray, e: np.ndarray) -> None:
+    """Householder reduction of the symmetric A (lower triangle read, overwritten) to the
+    tridiagonal (d, e) with the same eigenvalues (LAPACK's dsytrd): e[i] couples d[i] and
+    d[i + 1], e[n - 1] = 0."""
     n = A.shape[0]
     for k in range(n - 2):  # zero column k below the subdiagonal: A <- H A H, H = I - b v v^T
         norm2 = 0.0
@@ -86,39 +85,56 @@ def symmetric_eigenvalues(A: np.ndarray, d: np.ndarray, e: np.ndarray) -> None:
         e[n - 2] = A[n - 1, n - 2]
     d[n - 1] = A[n - 1, n - 1]
     e[n - 1] = 0.0
-    for l in range(n):  # QL on the tridiagonal (d, e): e[i] couples d[i] and d[i + 1]
-        for _ in range(64):
-            m = l
-            while m < n - 1 and abs(e[m]) > 2.2e-16 * (abs(d[m]) + abs(d[m + 1])):
-                m += 1
-            if m == l:
-                break
-            g = (d[l + 1] - d[l]) / (2.0 * e[l])
-            r = math.sqrt(g * g + 1.0)
-            g = d[m] - d[l] + e[l] / (g + (r if g >= 0.0 else -r))
-            s, c, p = 1.0, 1.0, 0.0
-            underflow = False
-            for i in range(m - 1, l - 1, -1):
-                f = s * e[i]
-                b = c * e[i]
-                r = math.sqrt(f * f + g * g)
-                e[i + 1] = r
-                if r == 0.0:
-                    d[i + 1] -= p
-                    e[m] = 0.0
-                    underflow = True
-                    break
-                s = f / r
-                c = g / r
-                g = d[i + 1] - p
-                r = (d[i] - g) * s + 2.0 * c * b
-                p = s * r
-                d[i + 1] = g + p
-                g = c * r - b
-            if not underflow:
-                d[l] -= p
-                e[l] = g
-                e[m] = 0.0
+
+
+@njit(cache=True)
+def largest_eigenvalue(A: np.ndarray, d: np.ndarray, e: np.ndarray) -> float:
+    """The largest eigenvalue of the symmetric A (lower triangle read); A, d, e overwritten.
+
+    The tridiagonal form (`_tridiagonalize`), then Laguerre's iteration on its characteristic
+    polynomial p(x) = det(xI - T) from Gershgorin's upper bound: p has real roots only, and
+    from above the largest one Laguerre's iterates decrease to it, cubically for a simple
+    root, linearly in a cluster; they stop where rounding stops them decreasing. p, p', p''
+    come from the three-term recurrence of tridiagonal determinants, on T scaled by a power of
+    two (exact) so that |T| <= 1 and nothing overflows. Accurate to a few eps |A|, as the
+    eigenvalues of a QL sweep, for a fraction of its work: the sweep finds all n.
+    """
+    n = A.shape[0]
+    _tridiagonalize(A, d, e)
+    if n == 1:
+        return d[0]
+    bound = upper = 0.0
+    for i in range(n):
+        radius = abs(e[i]) + (abs(e[i - 1]) if i > 0 else 0.0)
+        bound = max(bound, abs(d[i]) + radius)
+        upper = d[i] + radius if i == 0 else max(upper, d[i] + radius)
+    if bound == 0.0:
+        return 0.0
+    scale = math.ldexp(1.0, math.frexp(bound)[1])  # the power of two at or above the bound
+    for i in range(n):  # d / scale, and e^2 / scale^2 in e
+        d[i] /= scale
+        e[i] = (e[i] / scale) * (e[i] / scale)
+    x = upper / scale
+    for _ in range(64):
+        p0, p1 = 1.0, x - d[0]  # p_k(x) = (x - d_k-1) p_k-1 - e_k-2^2 p_k-2, and derivatives
+        dp0, dp1 = 0.0, 1.0
+        ddp0, ddp1 = 0.0, 0.0
+        for k in range(1, n):  # (p0, dp0 hold p_k-1, p'_k-1 where the next lines read them)
+            t = x - d[k]
+            p0, p1 = p1, t * p1 - e[k - 1] * p0
+            dp0, dp1 = dp1, p0 + t * dp1 - e[k - 1] * dp0
+            ddp0, ddp1 = ddp1, 2.0 * dp0 + t * ddp1 - e[k - 1] * ddp0
+        if p1 == 0.0:  # x is the root
+            break
+        G = dp1 / p1  # sum 1 / (x - lambda_i): > 0 above every root
+        if not G > 0.0:  # rounding put x at the root
+            break
+        H = G * G - ddp1 / p1  # sum 1 / (x - lambda_i)^2
+        x_next = x - n / (G + math.sqrt(max((n - 1) * (n * H - G * G), 0.0)))
+        if not x_next < x:
+            break
+        x = x_next
+    return x * scale
 
 
 @njit(cache=True)

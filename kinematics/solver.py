@@ -57,7 +57,7 @@ import numpy as np
 from numba import njit
 
 from . import gains, projectors
-from .linalg import damped_pinv, symmetric_eigenvalues
+from .linalg import damped_pinv, largest_eigenvalue
 from .models.base import Model, ModelData, TaskLayout, evaluate
 from .rotations import orientation_error
 from .solver_params import LAMBDA_MODES, SolverParams
@@ -325,7 +325,8 @@ def _adaptive_gain(J: np.ndarray, g: np.ndarray, S: np.ndarray, K_E: np.ndarray,
                    step_cap: float, d: np.ndarray) -> float:
     """Eq. 11 along d = S g (into d), capped at step_cap / (T sigma_max^2) (0: no cap).
 
-    sigma_max^2 is the largest eigenvalue of K^1/2 J S J^T K^1/2.
+    sigma_max^2 is the largest eigenvalue of K^1/2 J S J^T K^1/2, from
+    `linalg.largest_eigenvalue`: the cap needs that one eigenvalue, not all of them.
     """
     m, n = J.shape
     gd = 0.0
@@ -342,16 +343,20 @@ def _adaptive_gain(J: np.ndarray, g: np.ndarray, S: np.ndarray, K_E: np.ndarray,
         return 0.0
     lam = gd / (dt * denominator)
     if step_cap > 0.0:
+        JS = np.empty((m, n))  # J S and K^1/2, formed once for the m (m + 1) / 2 entries
+        root_K = np.empty(m)
+        for r in range(m):
+            root_K[r] = math.sqrt(K_E[r])
+            for c in range(n):
+                JS[r, c] = J[r, c] * S[c]
         A = np.empty((m, m))
         for r in range(m):
             for k in range(r + 1):
                 s = 0.0
                 for c in range(n):
-                    s += J[r, c] * S[c] * J[k, c]
-                A[r, k] = math.sqrt(K_E[r]) * s * math.sqrt(K_E[k])
-        eigenvalues = np.empty(m)
-        symmetric_eigenvalues(A, eigenvalues, np.empty(m))
-        lam = min(lam, step_cap / (dt * eigenvalues.max()))
+                    s += JS[r, c] * J[k, c]
+                A[r, k] = root_K[r] * s * root_K[k]
+        lam = min(lam, step_cap / (dt * largest_eigenvalue(A, np.empty(m), np.empty(m))))
     return lam
 
 

@@ -18,6 +18,7 @@ from solver_reference import reference_step
 from test_solver import stretched_two_link
 
 from handarm.kinematics import gains, models, solver
+from handarm.kinematics.linalg import largest_eigenvalue
 from handarm.kinematics.models import Model, ModelData, TaskKind
 from handarm.kinematics.solver import Diagnostics, Reference, SolverState
 from handarm.kinematics.solver_params import SolverParams
@@ -173,3 +174,20 @@ def test_a_workspace_repacks_for_new_params() -> None:
     with pytest.raises(ValueError, match="S has 2 entries"):
         solver.step(model, state, q, ref, None, SolverParams(S=(1.0, 2.0)), ws)
 
+
+def test_largest_eigenvalue_is_eigvalsh_s_largest() -> None:
+    rng = np.random.default_rng(3)
+    for k in range(1, 12):
+        for _ in range(200):
+            Q, _ = np.linalg.qr(rng.normal(size=(k, k)))
+            w = rng.uniform(-1.0, 1.0, k)
+            if rng.uniform() < 0.3:  # a cluster at the top, down to a double eigenvalue
+                w[-1] = w.max() * (1.0 + 10 ** rng.uniform(-16, -3))
+            if rng.uniform() < 0.1:
+                w[:] = w.max()
+            A = (Q * w) @ Q.T * 10 ** rng.uniform(-12, 12)
+            expected = np.linalg.eigvalsh(A)
+            got = largest_eigenvalue(np.tril(A), np.empty(k), np.empty(k))
+            assert abs(got - expected[-1]) <= 1e-14 * np.abs(expected).max()
+    assert largest_eigenvalue(np.zeros((3, 3)), np.empty(3), np.empty(3)) == 0.0
+    assert largest_eigenvalue(np.diag([1.0, 3.0, 2.0]), np.empty(3), np.empty(3)) == 3.0
