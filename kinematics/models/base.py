@@ -231,9 +231,13 @@ def evaluate(kind: int, dh: np.ndarray, parent: np.ndarray, pre: np.ndarray,
         G = np.empty((9, 9))
         grasp_map(np.ascontiguousarray(tips[0, :3, 3]), np.ascontiguousarray(tips[1, :3, 3]),
                   np.ascontiguousarray(tips[2, :3, 3]), x, G)
+        # J = G Jt, each entry summed over i in order from 0.0; a zero of G (the grasp map's
+        # position and distance rows are sparse) is skipped: it would add a zero to a sum
+        # that is never -0.0, the same bits.
         for r in range(9):
-            for c in range(n):
-                s = 0.0
-                for i in range(9):
-                    s += G[r, i] * Jt[i, c]
-                J[r, c] = s
+            J[r, :] = 0.0
+            for i in range(9):
+                w = G[r, i]
+                if w != 0.0:
+                    for c in range(n):
+                        J[r, c] += w * Jt[i, c]
