@@ -103,13 +103,17 @@ class Diagnostics(NamedTuple):
 
 _UNLATCHED = gains.LatchState()
 
-# The model's index tables, one int64 array (`Workspace.tables`): a header, then parent,
-# tip_parent, ancestor (K x n, 0/1), the point task's axes, arm, finger.
-_KIND, _N, _TIPS, _M, _ARM, _FINGER, _AXES, _ORIENTATION, _ORIENTATION_ROWS = range(9)
-_HEADER = 9
-
-# The gains, one float64 array (`Workspace.gains`): these scalars, then the diagonals of K_E
-# (m) and S (n).
+# The workspace's two arrays (`Workspace.tables`, int64, and `Workspace.work`, float64) hold
+# every number of the step: a header of sizes and offsets at the start of `tables`, then the
+# arrays below, each at the offset the header gives (`make_workspace` lays them out).
+(_KIND, _N, _TIPS, _M, _ARM_N, _FINGER_N, _POINT_N, _ORIENTATION, _ORIENTATION_ROWS, _FUSED,
+ # in `tables`: the model's indices (ancestor: K x n, 0/1)
+ _PARENT, _TIP_PARENT, _ANCESTOR, _POINT_AXES, _ARM, _FINGER,
+ # in `work`: the model's constants, the gains (scalars, diagonals of K_E and S), the buffers
+ _DH, _PRE, _TIP_TOOL, _QLIM, _QDOT_MAX, _FINGER_Q0, _GAIN, _K_E, _S, _JOINT_AXES, _FRAMES,
+ _TIP_FRAMES, _X, _J, _KE, _G, _DIRECTION, _QDOT_A, _RATE) = range(35)
+_HEADER = 35
+# The gains' scalars, at `_GAIN` in `work`.
 (_DT, _MODE, _LAM, _STEP_CAP, _STUCK_RATIO, _STUCK_ERROR, _SIGMA_THRESHOLD, _POSTURE_GAIN,
  _VELOCITY_LIMITS, _K_F, _FORCE_KI, _FORCE_LEAD) = range(12)
 _GAINS = 12
@@ -120,75 +124,42 @@ _OK, _Q_NOT_FINITE, _REFERENCE_NOT_FINITE, _DAMPED, _QDOT_NOT_FINITE = range(5)
 
 
 @njit(cache=True)
-def _model_tables(tables: np.ndarray, constants: np.ndarray) -> tuple:
-    """The views of `Workspace.tables` and `Workspace.constants` (`_pack_model`)."""
-    n, k, na, nf, npoint = (tables[_N], tables[_TIPS], tables[_ARM], tables[_FINGER],
-                            tables[_AXES])
-    o = _HEADER
-    parent = tables[o:o + n]
-    o += n
-    tip_parent = tables[o:o + k]
-    o += k
-    ancestor = tables[o:o + k * n].reshape((k, n))
-    o += k * n
-    point_axes = tables[o:o + npoint]
-    o += npoint
-    arm = tables[o:o + na]
-    finger = tables[o + na:o + na + nf]
-    c = 0
-    dh = constants[c:c + 4 * n].reshape((n, 4))
-    c += 4 * n
-    pre = constants[c:c + 16 * n].reshape((n, 4, 4))
-    c += 16 * n
-    tip_tool = constants[c:c + 16 * k].reshape((k, 4, 4))
-    c += 16 * k
-    qlim = constants[c:c + 2 * n].reshape((2, n))
-    c += 2 * n
-    qdot_max = constants[c:c + n]
-    return parent, tip_parent, ancestor, point_axes, arm, finger, dh, pre, tip_tool, qlim, qdot_max
+def _ints(tables: np.ndarray, at: int, size: int) -> np.ndarray:
+    """The integers at header entry `at`."""
+    o = tables[at]
+    return tables[o:o + size]
 
 
 @njit(cache=True)
-def _buffer_size(n: int, k: int, m: int, n_finger: int) -> int:
-    return 32 * n + 16 * k + m + m * n + m + 3 * n + n_finger
+def _floats(tables: np.ndarray, work: np.ndarray, at: int, size: int) -> np.ndarray:
+    """The floats at header entry `at`."""
+    o = tables[at]
+    return work[o:o + size]
 
 
 @njit(cache=True)
-def _buffers(buffer: np.ndarray, n: int, k: int, m: int, n_finger: int) -> tuple:
-    """The step's buffers, slices of one array: axes, frames, tips (a ModelData's), x, J,
-    K_E e, g = J^T K_E e, the descent direction S g, qdot_A, eq. 19's rate."""
-    o = 0
-    axes = buffer[o:o + 16 * n].reshape((n, 4, 4))
-    o += 16 * n
-    frames = buffer[o:o + 16 * n].reshape((n, 4, 4))
-    o += 16 * n
-    tips = buffer[o:o + 16 * k].reshape((k, 4, 4))
-    o += 16 * k
-    x = buffer[o:o + m]
-    o += m
-    J = buffer[o:o + m * n].reshape((m, n))
-    o += m * n
-    Ke = buffer[o:o + m]
-    o += m
-    g = buffer[o:o + n]
-    o += n
-    direction = buffer[o:o + n]
-    o += n
-    qdot_A = buffer[o:o + n]
-    o += n
-    rate = buffer[o:o + n_finger]
-    return axes, frames, tips, x, J, Ke, g, direction, qdot_A, rate
+def _matrix(tables: np.ndarray, work: np.ndarray, at: int, rows: int, cols: int,
+            ) -> np.ndarray:
+    o = tables[at]
+    return work[o:o + rows * cols].reshape((rows, cols))
+
+
+@njit(cache=True)
+def _transforms(tables: np.ndarray, work: np.ndarray, at: int, count: int) -> np.ndarray:
+    """`count` 4 x 4 transforms at header entry `at`."""
+    o = tables[at]
+    return work[o:o + 16 * count].reshape((count, 4, 4))
 
 
 @dataclass(slots=True, eq=False)
 class Workspace:
-    """Per-caller buffers (Pinocchio-style data) for one model, and the model's and the
+    """Per-caller buffers (Pinocchio-style data) for one model, with the model's and the
     gains' numbers packed for the compiled calls.
 
-    Each array passed into a compiled call costs 50-180 ns of dispatch, so the calls take a
-    few flat arrays: `tables` (the model's indices), `constants` (its geometry and limits),
-    `buffer` (the step's buffers: `data` and the views below are slices of it, `_buffers`) and
-    `gains` (the solver parameters, packed again only when `params` is another object).
+    Each array passed into a compiled call costs 50-180 ns of dispatch, so the calls take two
+    of the workspace's: `tables` (its integers: sizes, offsets, the model's indices) and
+    `work` (its floats: the model's constants, the gains, packed again only when `params` is
+    another object, and the step's buffers; `data` and the views below are slices of it).
     Inside numba an allocation costs less than one more argument: the kernels allocate their
     small temporaries there.
     """
@@ -196,22 +167,22 @@ class Workspace:
     data: ModelData
     fused: bool  # Model.kinematics: evaluated inside the compiled call
     tables: np.ndarray
-    constants: np.ndarray
-    buffer: np.ndarray
+    work: np.ndarray
+    gains: np.ndarray  # the gains' part of `work`
     x: np.ndarray
     J: np.ndarray
     Ke: np.ndarray  # K_E e
     g: np.ndarray  # J^T K_E e
     qdot_A: np.ndarray
     rate: np.ndarray  # eq. 19's K (q_Fd - q_F)
+    n: int
+    m: int
     finger: np.ndarray
     finger_threshold: np.ndarray  # (2, n_f) eq. 20 thresholds of the finger joints
     finger_qlim: np.ndarray  # (2, n_f)
     finger_q0: np.ndarray  # (n_f,) eq. 19's default q_Fd: the model's start posture
-    no_escape: np.ndarray  # (n,) zeros: the escape argument while not stuck
     null_space: bool  # the model has arm and finger joints: the alpha terms apply
     params: SolverParams | None = None  # what `gains` and the fields below were packed from
-    gains: np.ndarray | None = None
     policy: gains.GainPolicy | None = None
     policy_constants: tuple[float, ...] = ()  # GainInputs' fields after e_norm
     feedforward: bool = False
@@ -222,42 +193,58 @@ def _read_only(a: np.ndarray) -> np.ndarray:
     return a
 
 
-def _pack_model(model: Model) -> tuple[np.ndarray, np.ndarray]:
-    """(tables, constants) of `_model_tables`."""
-    layout = model.layout
-    orientation = layout.orientation
-    if orientation and orientation != tuple(range(orientation[0], orientation[0] + 3)):
-        raise ValueError(f"model {model.name}: orientation rows must be 3 consecutive rows")
-    header = np.zeros(_HEADER, dtype=np.int64)
-    header[[_KIND, _N, _TIPS, _M, _ARM, _FINGER, _AXES]] = (
-        int(model.kind), model.n, len(model.tip_parent), model.m, len(model.arm),
-        len(model.finger), len(layout.position))
-    header[_ORIENTATION] = orientation[0] if orientation else 0
-    header[_ORIENTATION_ROWS] = len(orientation)
-    tables = np.concatenate([header, model.parent, model.tip_parent,
-                             model.ancestor.ravel().astype(np.int64),
-                             np.asarray(layout.position, dtype=np.int64), model.arm,
-                             model.finger])
-    constants = np.concatenate([model.dh.ravel(), model.pre.ravel(), model.tip_tool.ravel(),
-                                model.qlim.ravel(), model.qdot_max])
-    return _read_only(tables), _read_only(constants)
+def _lay_out(header: np.ndarray, parts: list[tuple[int, np.ndarray | int]], start: int,
+             dtype: type) -> np.ndarray:
+    """The parts (header entry, array or size) one after the other from `start`, their offsets
+    into the header; returns the array they fill (zeros for a size)."""
+    offset = start
+    for at, part in parts:
+        header[at] = offset
+        offset += part if isinstance(part, int) else part.size
+    out = np.zeros(offset, dtype=dtype)
+    for at, part in parts:
+        if not isinstance(part, int):
+            out[header[at]:header[at] + part.size] = part.ravel()
+    return out
 
 
 def make_workspace(model: Model) -> Workspace:
     n, m, k, nf = model.n, model.m, len(model.tip_parent), len(model.finger)
-    tables, constants = _pack_model(model)
-    buffer = np.zeros(_buffer_size(n, k, m, nf))
-    axes, frames, tips, x, J, Ke, g, _, qdot_A, rate = _buffers(buffer, n, k, m, nf)
+    layout = model.layout
+    orientation = layout.orientation
+    if orientation and orientation != tuple(range(orientation[0], orientation[0] + 3)):
+        raise ValueError(f"model {model.name}: orientation rows must be 3 consecutive rows")
     fused = type(model).kinematics is Model.kinematics
-    data = ModelData(axes=axes, frames=frames, tips=tips, x=x, J=J) if fused else \
-        model.make_data()
+    header = np.zeros(_HEADER, dtype=np.int64)
+    header[[_KIND, _N, _TIPS, _M, _ARM_N, _FINGER_N, _POINT_N, _ORIENTATION, _ORIENTATION_ROWS,
+            _FUSED]] = (int(model.kind), n, k, m, len(model.arm), nf, len(layout.position),
+                        orientation[0] if orientation else 0, len(orientation), fused)
+    work = _lay_out(header, [
+        (_DH, model.dh), (_PRE, model.pre), (_TIP_TOOL, model.tip_tool), (_QLIM, model.qlim),
+        (_QDOT_MAX, model.qdot_max), (_FINGER_Q0, model.q0[model.finger]), (_GAIN, _GAINS),
+        (_K_E, m), (_S, n), (_JOINT_AXES, 16 * n), (_FRAMES, 16 * n), (_TIP_FRAMES, 16 * k),
+        (_X, m), (_J, m * n), (_KE, m), (_G, n), (_DIRECTION, n), (_QDOT_A, n), (_RATE, nf),
+    ], 0, np.float64)
+    tables = _lay_out(header, [
+        (_PARENT, model.parent), (_TIP_PARENT, model.tip_parent),
+        (_ANCESTOR, model.ancestor.astype(np.int64)),
+        (_POINT_AXES, np.asarray(layout.position, dtype=np.int64)), (_ARM, model.arm),
+        (_FINGER, model.finger)], _HEADER, np.int64)
+    tables[:_HEADER] = header
+
+    def view(at: int, *shape: int) -> np.ndarray:
+        return work[header[at]:header[at] + math.prod(shape)].reshape(shape)
+
+    x, J = view(_X, m), view(_J, m, n)
+    data = ModelData(axes=view(_JOINT_AXES, n, 4, 4), frames=view(_FRAMES, n, 4, 4),
+                     tips=view(_TIP_FRAMES, k, 4, 4), x=x, J=J) if fused else model.make_data()
     return Workspace(
-        data=data, fused=fused, tables=tables, constants=constants, buffer=buffer, x=x, J=J,
-        Ke=Ke, g=g, qdot_A=qdot_A, rate=rate, finger=model.finger,
+        data=data, fused=fused, tables=_read_only(tables), work=work,
+        gains=view(_GAIN, _GAINS + m + n), x=x, J=J, Ke=view(_KE, m), g=view(_G, n),
+        qdot_A=view(_QDOT_A, n), rate=view(_RATE, nf), n=n, m=m, finger=model.finger,
         finger_threshold=_read_only(model.threshold[:, model.finger]),
         finger_qlim=_read_only(model.qlim[:, model.finger]),
-        finger_q0=_read_only(model.q0[model.finger]), no_escape=_read_only(np.zeros(n)),
-        null_space=len(model.arm) > 0 and nf > 0)
+        finger_q0=_read_only(view(_FINGER_Q0, nf)), null_space=len(model.arm) > 0 and nf > 0)
 
 
 @lru_cache(maxsize=64)
@@ -281,7 +268,7 @@ def _use_params(model: Model, ws: Workspace, params: SolverParams) -> None:
         params.stuck_ratio, params.stuck_error_m, params.sigma_threshold, params.posture_gain,
         float(params.velocity_limits), params.K_F, params.force_ki, params.force_lead_m)
     K_E = _task_stiffness(model.layout, params.K_E, params.orientation_length_m)
-    ws.gains = _read_only(np.concatenate([scalars, K_E, S]))
+    ws.gains[:] = np.concatenate([scalars, K_E, S])
     ws.policy = gains.policy(params.behaviour)
     ws.policy_constants = (params.e_max, params.mu, params.nu, params.beta, params.gamma,
                            params.handover_time_s, params.dt)
@@ -386,27 +373,33 @@ def _force_loop(x_ref: np.ndarray, x: np.ndarray, z: np.ndarray, F_d: np.ndarray
 
 
 @njit(cache=True)
-def _front_kernel(tables: np.ndarray, constants: np.ndarray, gain: np.ndarray,
-                  buffer: np.ndarray, fused: bool, q: np.ndarray, x_ref: np.ndarray,
-                  force: bool, F_d: np.ndarray, F: np.ndarray, axes: np.ndarray,
-                  z: np.ndarray, z_out: np.ndarray, out: np.ndarray,
+def _front_kernel(tables: np.ndarray, work: np.ndarray, q: np.ndarray, x_ref: np.ndarray,
+                  out: np.ndarray, force: bool, F_d: np.ndarray, F: np.ndarray,
+                  axes: np.ndarray, z: np.ndarray, z_out: np.ndarray,
                   ) -> tuple[int, float, float, bool]:
     """Steps 1-3 and lambda: (status, |e| over the motion rows, lambda, stuck).
 
-    x and J come from the model's kinematics (fused) or are in the buffer already; out
-    receives [qdot (left for `_back`); x; e]. Feed-forward lambda is left at params.lam, its
-    direction g: the caller adds eq. 8's term.
+    x and J come from the model's kinematics (a fused workspace) or are in the buffers
+    already; out receives [qdot (left for `_back`); x; e]. Feed-forward lambda is left at
+    params.lam, its direction g: the caller adds eq. 8's term.
     """
     if not _all_finite(q):
         return _Q_NOT_FINITE, 0.0, 0.0, False
-    (parent, tip_parent, ancestor, point_axes, _, _, dh, pre, tip_tool, _,
-     _) = _model_tables(tables, constants)
     n, m = tables[_N], tables[_M]
-    joint_axes, frames, tips, x, J, Ke, g, direction, _, _ = _buffers(
-        buffer, n, tables[_TIPS], m, tables[_FINGER])
-    if fused:
-        evaluate(tables[_KIND], dh, parent, pre, tip_parent, tip_tool, ancestor, point_axes,
-                  q, joint_axes, frames, tips, x, J)
+    gain, K_E, S = (_floats(tables, work, _GAIN, _GAINS), _floats(tables, work, _K_E, m),
+                    _floats(tables, work, _S, n))
+    x, J = _floats(tables, work, _X, m), _matrix(tables, work, _J, m, n)
+    Ke, g, direction = (_floats(tables, work, _KE, m), _floats(tables, work, _G, n),
+                        _floats(tables, work, _DIRECTION, n))
+    if tables[_FUSED]:
+        k = tables[_TIPS]
+        evaluate(tables[_KIND], _matrix(tables, work, _DH, n, 4), _ints(tables, _PARENT, n),
+                 _transforms(tables, work, _PRE, n), _ints(tables, _TIP_PARENT, k),
+                 _transforms(tables, work, _TIP_TOOL, k),
+                 _ints(tables, _ANCESTOR, k * n).reshape((k, n)),
+                 _ints(tables, _POINT_AXES, tables[_POINT_N]), q,
+                 _transforms(tables, work, _JOINT_AXES, n), _transforms(tables, work, _FRAMES, n),
+                 _transforms(tables, work, _TIP_FRAMES, k), x, J)
     motion_rows = np.ones(m, dtype=np.bool_)
     if force:
         _force_loop(x_ref, x, z, F_d, F, axes, gain[_K_F], gain[_FORCE_KI], gain[_DT],
@@ -423,14 +416,12 @@ def _front_kernel(tables: np.ndarray, constants: np.ndarray, gain: np.ndarray,
     o, rows = tables[_ORIENTATION], tables[_ORIENTATION_ROWS]
     if rows:
         orientation_error(x_ref[o:o + rows], x[o:o + rows], e[o:o + rows])
-    K_E = gain[_GAINS:_GAINS + m]
     e_norm, full_e_norm, Ke_norm, g_norm, J_norm = _descent(J, e, K_E, motion_rows, Ke, g)
     # Stuck: K_E e in Null(J^T).
     stuck = (full_e_norm > gain[_STUCK_ERROR]
              and g_norm <= gain[_STUCK_RATIO] * J_norm * Ke_norm)
     if gain[_MODE] == _ADAPTIVE:
-        lam = _adaptive_gain(J, g, gain[_GAINS + m:], K_E, gain[_DT], gain[_STEP_CAP],
-                             direction)
+        lam = _adaptive_gain(J, g, S, K_E, gain[_DT], gain[_STEP_CAP], direction)
     else:
         lam = gain[_LAM]
         direction[:] = g
@@ -438,23 +429,20 @@ def _front_kernel(tables: np.ndarray, constants: np.ndarray, gain: np.ndarray,
 
 
 @njit(cache=True)
-def _front(tables: np.ndarray, constants: np.ndarray, gain: np.ndarray, buffer: np.ndarray,
-           fused: bool, q: np.ndarray, x_ref: np.ndarray, out: np.ndarray,
-           ) -> tuple[int, float, float, bool]:
+def _front(tables: np.ndarray, work: np.ndarray, q: np.ndarray, x_ref: np.ndarray,
+           out: np.ndarray) -> tuple[int, float, float, bool]:
     """`_front_kernel` without a force reference."""
-    no_rows = np.zeros(0)
-    return _front_kernel(tables, constants, gain, buffer, fused, q, x_ref, False, no_rows,
-                         no_rows, np.zeros(0, dtype=np.bool_), no_rows, no_rows, out)
+    no_rows = x_ref[:0]
+    return _front_kernel(tables, work, q, x_ref, out, False, no_rows, no_rows,
+                         np.zeros(0, dtype=np.bool_), no_rows, no_rows)
 
 
 @njit(cache=True)
-def _front_force(tables: np.ndarray, constants: np.ndarray, gain: np.ndarray,
-                 buffer: np.ndarray, fused: bool, q: np.ndarray, x_ref: np.ndarray,
-                 F_d: np.ndarray, F: np.ndarray, axes: np.ndarray, z: np.ndarray,
-                 z_out: np.ndarray, out: np.ndarray) -> tuple[int, float, float, bool]:
+def _front_force(tables: np.ndarray, work: np.ndarray, q: np.ndarray, x_ref: np.ndarray,
+                 out: np.ndarray, F_d: np.ndarray, F: np.ndarray, axes: np.ndarray,
+                 z: np.ndarray, z_out: np.ndarray) -> tuple[int, float, float, bool]:
     """`_front_kernel` with the force loop on the rows `axes`."""
-    return _front_kernel(tables, constants, gain, buffer, fused, q, x_ref, True, F_d, F, axes,
-                         z, z_out, out)
+    return _front_kernel(tables, work, q, x_ref, out, True, F_d, F, axes, z, z_out)
 
 
 @njit(cache=True)
@@ -486,19 +474,20 @@ def _limit(qdot: np.ndarray, q: np.ndarray, qlim: np.ndarray, qdot_max: np.ndarr
 
 
 @njit(cache=True)
-def _back(tables: np.ndarray, constants: np.ndarray, gain: np.ndarray, buffer: np.ndarray,
-          q: np.ndarray, q_Fd: np.ndarray, out: np.ndarray, lam: float, a1: float, a2: float,
-          a3: float, stuck: bool, escape: np.ndarray) -> tuple[int, float, bool]:
+def _back_kernel(tables: np.ndarray, work: np.ndarray, q: np.ndarray, out: np.ndarray,
+                 lam: float, a1: float, a2: float, a3: float, q_Fd: np.ndarray, stuck: bool,
+                 escape: np.ndarray) -> tuple[int, float, bool]:
     """qdot_A = lam S g, steps 4 (the compiled null-space terms) and 5 into out[:n];
     returns (status, velocity scale, limited).
 
     _DAMPED: a J^+ the terms need would be damped; out[:n] holds qdot_A and the caller goes on
     with the damped inverses.
     """
-    _, _, _, _, arm, finger, _, _, _, qlim, qdot_max = _model_tables(tables, constants)
-    n, nf = tables[_N], tables[_FINGER]
-    _, _, _, _, J, _, _, direction, qdot_A, rate = _buffers(buffer, n, tables[_TIPS],
-                                                              tables[_M], nf)
+    n, m, nf = tables[_N], tables[_M], tables[_FINGER_N]
+    gain = _floats(tables, work, _GAIN, _GAINS)
+    arm, finger = _ints(tables, _ARM, tables[_ARM_N]), _ints(tables, _FINGER, nf)
+    J, direction = _matrix(tables, work, _J, m, n), _floats(tables, work, _DIRECTION, n)
+    qdot_A, rate = _floats(tables, work, _QDOT_A, n), _floats(tables, work, _RATE, nf)
     qdot = out[:n]
     for i in range(n):
         qdot_A[i] = lam * direction[i]
@@ -513,10 +502,28 @@ def _back(tables: np.ndarray, constants: np.ndarray, gain: np.ndarray, buffer: n
     if stuck:
         for i in range(n):
             qdot[i] += escape[i]
-    scale, limited = _limit(qdot, q, qlim, qdot_max, gain[_DT], gain[_VELOCITY_LIMITS] != 0.0)
+    scale, limited = _limit(qdot, q, _matrix(tables, work, _QLIM, 2, n),
+                            _floats(tables, work, _QDOT_MAX, n), gain[_DT],
+                            gain[_VELOCITY_LIMITS] != 0.0)
     if not _all_finite(qdot):
         return _QDOT_NOT_FINITE, scale, limited
     return _OK, scale, limited
+
+
+@njit(cache=True)
+def _back(tables: np.ndarray, work: np.ndarray, q: np.ndarray, out: np.ndarray, lam: float,
+          a1: float, a2: float, a3: float) -> tuple[int, float, bool]:
+    """`_back_kernel` not stuck, with eq. 19's q_Fd at the model's start posture."""
+    return _back_kernel(tables, work, q, out, lam, a1, a2, a3,
+                        _floats(tables, work, _FINGER_Q0, tables[_FINGER_N]), False, out[:0])
+
+
+@njit(cache=True)
+def _back_with(tables: np.ndarray, work: np.ndarray, q: np.ndarray, out: np.ndarray,
+               lam: float, a1: float, a2: float, a3: float, q_Fd: np.ndarray, stuck: bool,
+               escape: np.ndarray) -> tuple[int, float, bool]:
+    """`_back_kernel` with a q_Fd or an escape velocity."""
+    return _back_kernel(tables, work, q, out, lam, a1, a2, a3, q_Fd, stuck, escape)
 
 
 def _add_damped_null_space_terms(J: np.ndarray, qdot_A: np.ndarray, arm: np.ndarray,
@@ -560,9 +567,9 @@ def step(model: Model, state: SolverState, q: np.ndarray, reference: Reference,
     ws = make_workspace(model) if workspace is None else workspace
     if params is not ws.params:
         _use_params(model, ws, params)
-    n, m = ws.qdot_A.shape[0], ws.x.shape[0]
+    n, m, tables, work = ws.n, ws.m, ws.tables, ws.work
     x_ref = np.array(reference.x, dtype=float)
-    if x_ref.shape != (m,):
+    if x_ref.ndim != 1 or len(x_ref) != m:
         raise ValueError(f"reference x has shape {x_ref.shape}, expected ({m},)")
     out = np.empty(n + 2 * m)  # qdot, x, e
     if not ws.fused:
@@ -571,23 +578,23 @@ def step(model: Model, state: SolverState, q: np.ndarray, reference: Reference,
         x, J = model.kinematics(q, ws.data)
         ws.x[:] = x
         ws.J[:] = J
-    integral = state.force_integral if state.force_integral is not None else np.zeros(m)
+    integral = state.force_integral
+    if integral is None:
+        integral = np.zeros(m)
     if reference.force is None:
-        status, e_norm, lam, stuck = _front(ws.tables, ws.constants, ws.gains, ws.buffer,
-                                            ws.fused, q, x_ref, out)
+        status, e_norm, lam, stuck = _front(tables, work, q, x_ref, out)
     else:
         if measured_force is None:
             raise ValueError("a force reference needs a measured force")
         F_d, F = (np.ascontiguousarray(reference.force, dtype=float),
                   np.ascontiguousarray(measured_force, dtype=float))
         axes = np.ascontiguousarray(reference.force_axes, dtype=bool)
-        z_in, integral = integral, np.empty(m)
-        if not F_d.shape == F.shape == axes.shape == z_in.shape == (m,):
+        z, integral = integral, np.empty(m)
+        if not F_d.shape == F.shape == axes.shape == z.shape == (m,):
             raise ValueError(f"force reference, measured force, force axes and the force "
                              f"integral need shape ({m},)")
-        status, e_norm, lam, stuck = _front_force(
-            ws.tables, ws.constants, ws.gains, ws.buffer, ws.fused, q, x_ref, F_d, F, axes,
-            z_in, integral, out)
+        status, e_norm, lam, stuck = _front_force(tables, work, q, x_ref, out, F_d, F, axes, z,
+                                                  integral)
     if status == _Q_NOT_FINITE:
         raise ValueError("joint state holds a non-finite value")
     if status == _REFERENCE_NOT_FINITE:
@@ -597,23 +604,27 @@ def step(model: Model, state: SolverState, q: np.ndarray, reference: Reference,
         lam += float(ws.Ke @ reference.xdot) / (float(g @ g) + params.ff_eps)
 
     # Behaviour: alpha gains and null-space terms.
-    latch = _UNLATCHED if reference.segment != state.segment else state.latch
+    latch = state.latch if reference.segment == state.segment else _UNLATCHED
     alphas: tuple[float, float, float] = (0.0, 0.0, 0.0)
     if ws.null_space:
-        inputs = gains.GainInputs(q[ws.finger], ws.finger_threshold, ws.finger_qlim, e_norm,
-                                  *ws.policy_constants)
+        inputs = gains.GainInputs._make((q[ws.finger], ws.finger_threshold, ws.finger_qlim,
+                                         e_norm, *ws.policy_constants))
         alphas, latch = ws.policy(inputs, latch)
     a1, a2, a3 = alphas
-    q_Fd = ws.finger_q0
-    if reference.q_finger is not None:
-        q_Fd = np.ascontiguousarray(reference.q_finger, dtype=float)
-        if q_Fd.shape != ws.finger_q0.shape:
-            raise ValueError(f"q_finger has shape {q_Fd.shape}, expected "
-                             f"{ws.finger_q0.shape}")
-    escape = _escape(model, ws.J, q, params.escape_speed, state.escape) if stuck else None
-    status, scale, limited = _back(ws.tables, ws.constants, ws.gains, ws.buffer, q, q_Fd, out,
-                                   lam, a1, a2, a3, stuck,
-                                   ws.no_escape if escape is None else escape)
+    escape = None
+    if stuck or reference.q_finger is not None:
+        q_Fd = ws.finger_q0
+        if reference.q_finger is not None:
+            q_Fd = np.ascontiguousarray(reference.q_finger, dtype=float)
+            if q_Fd.shape != ws.finger_q0.shape:
+                raise ValueError(f"q_finger has shape {q_Fd.shape}, expected "
+                                 f"{ws.finger_q0.shape}")
+        if stuck:
+            escape = _escape(model, ws.J, q, params.escape_speed, state.escape)
+        status, scale, limited = _back_with(tables, work, q, out, lam, a1, a2, a3, q_Fd, stuck,
+                                            out[:0] if escape is None else escape)
+    else:
+        status, scale, limited = _back(tables, work, q, out, lam, a1, a2, a3)
     qdot = out[:n]
     damped = False
     if status == _DAMPED:
@@ -627,10 +638,11 @@ def step(model: Model, state: SolverState, q: np.ndarray, reference: Reference,
             status = _QDOT_NOT_FINITE
     if status == _QDOT_NOT_FINITE:
         raise FloatingPointError("solver produced a non-finite joint velocity")
-    new_state = SolverState(latch, reference.segment, integral,
-                            state.stuck_steps + 1 if stuck else 0, escape)
-    diag = Diagnostics(out[n:n + m], out[n + m:], e_norm, alphas, lam, latch.latched, stuck,
-                       damped, scale, limited, x_ref)
+    # _make: the records from one tuple, without a call of their __new__ with each field.
+    new_state = SolverState._make((latch, reference.segment, integral,
+                                   state.stuck_steps + 1 if stuck else 0, escape))
+    diag = Diagnostics._make((out[n:n + m], out[n + m:], e_norm, alphas, lam, latch.latched,
+                              stuck, damped, scale, limited, x_ref))
     return qdot, new_state, diag
 
 
