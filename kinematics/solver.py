@@ -110,9 +110,9 @@ _UNLATCHED = gains.LatchState()
  # in `tables`: the model's indices (ancestor: K x n, 0/1)
  _PARENT, _TIP_PARENT, _ANCESTOR, _POINT_AXES, _ARM, _FINGER,
  # in `work`: the model's constants, the gains (scalars, diagonals of K_E and S), the buffers
- _DH, _PRE, _TIP_TOOL, _QLIM, _QDOT_MAX, _FINGER_Q0, _GAIN, _K_E, _S, _JOINT_AXES, _FRAMES,
- _TIP_FRAMES, _X, _J, _KE, _G, _DIRECTION, _QDOT_A, _RATE) = range(35)
-_HEADER = 35
+ _DH, _ALPHA_TRIG, _PRE, _TIP_TOOL, _QLIM, _QDOT_MAX, _FINGER_Q0, _GAIN, _K_E, _S,
+ _JOINT_AXES, _FRAMES, _TIP_FRAMES, _X, _J, _KE, _G, _DIRECTION, _QDOT_A, _RATE) = range(36)
+_HEADER = 36
 # The gains' scalars, at `_GAIN` in `work`.
 (_DT, _MODE, _LAM, _STEP_CAP, _STUCK_RATIO, _STUCK_ERROR, _SIGMA_THRESHOLD, _POSTURE_GAIN,
  _VELOCITY_LIMITS, _K_F, _FORCE_KI, _FORCE_LEAD) = range(12)
@@ -220,8 +220,9 @@ def make_workspace(model: Model) -> Workspace:
             _FUSED]] = (int(model.kind), n, k, m, len(model.arm), nf, len(layout.position),
                         orientation[0] if orientation else 0, len(orientation), fused)
     work = _lay_out(header, [
-        (_DH, model.dh), (_PRE, model.pre), (_TIP_TOOL, model.tip_tool), (_QLIM, model.qlim),
-        (_QDOT_MAX, model.qdot_max), (_FINGER_Q0, model.q0[model.finger]), (_GAIN, _GAINS),
+        (_DH, model.dh), (_ALPHA_TRIG, model.alpha_trig), (_PRE, model.pre),
+        (_TIP_TOOL, model.tip_tool), (_QLIM, model.qlim), (_QDOT_MAX, model.qdot_max),
+        (_FINGER_Q0, model.q0[model.finger]), (_GAIN, _GAINS),
         (_K_E, m), (_S, n), (_JOINT_AXES, 16 * n), (_FRAMES, 16 * n), (_TIP_FRAMES, 16 * k),
         (_X, m), (_J, m * n), (_KE, m), (_G, n), (_DIRECTION, n), (_QDOT_A, n), (_RATE, nf),
     ], 0, np.float64)
@@ -393,7 +394,8 @@ def _front_kernel(tables: np.ndarray, work: np.ndarray, q: np.ndarray, x_ref: np
                         _floats(tables, work, _DIRECTION, n))
     if tables[_FUSED]:
         k = tables[_TIPS]
-        evaluate(tables[_KIND], _matrix(tables, work, _DH, n, 4), _ints(tables, _PARENT, n),
+        evaluate(tables[_KIND], _matrix(tables, work, _DH, n, 4),
+                 _matrix(tables, work, _ALPHA_TRIG, 2, n), _ints(tables, _PARENT, n),
                  _transforms(tables, work, _PRE, n), _ints(tables, _TIP_PARENT, k),
                  _transforms(tables, work, _TIP_TOOL, k),
                  _ints(tables, _ANCESTOR, k * n).reshape((k, n)),

@@ -48,15 +48,23 @@ def _dh_after(P: np.ndarray, d: float, a: float, ca: float, sa: float, theta: fl
     out[3, 3] = 1.0
 
 
+def alpha_trig(dh: np.ndarray) -> np.ndarray:
+    """(2, n): cos and sin of each joint's DH alpha, for `forward` (math.cos and math.sin: the
+    libm functions numba's math calls, so the same numbers `forward` computes itself)."""
+    return np.array([[math.cos(a) for a in dh[:, 2]], [math.sin(a) for a in dh[:, 2]]])
+
+
 @njit(cache=True)
 def forward(dh: np.ndarray, parent: np.ndarray, pre: np.ndarray, tip_parent: np.ndarray,
             tip_tool: np.ndarray, q: np.ndarray, axes_out: np.ndarray, frames_out: np.ndarray,
-            tips_out: np.ndarray) -> None:
+            tips_out: np.ndarray, trig: np.ndarray | None = None) -> None:
     """All joint frames of the tree at q.
 
     axes_out[j]: the frame joint j turns in (z = axis, origin on the axis), base coordinates.
     frames_out[j]: the frame after joint j's DH transform. tips_out[k]: task point k's frame.
-    Joints must be ordered so that a parent precedes its children.
+    Joints must be ordered so that a parent precedes its children. trig: the constant cos and
+    sin of the alphas (`alpha_trig`), or None to compute them (two of the four libm calls per
+    joint).
     """
     n = dh.shape[0]
     eye = np.eye(4)
@@ -66,9 +74,11 @@ def forward(dh: np.ndarray, parent: np.ndarray, pre: np.ndarray, tip_parent: np.
             _compose(eye, pre[j], axes_out[j])
         else:
             _compose(frames_out[p], pre[j], axes_out[j])
-        alpha = dh[j, 2]
-        _dh_after(axes_out[j], dh[j, 0], dh[j, 1], math.cos(alpha), math.sin(alpha),
-                  q[j] + dh[j, 3], frames_out[j])
+        if trig is None:
+            ca, sa = math.cos(dh[j, 2]), math.sin(dh[j, 2])
+        else:
+            ca, sa = trig[0, j], trig[1, j]
+        _dh_after(axes_out[j], dh[j, 0], dh[j, 1], ca, sa, q[j] + dh[j, 3], frames_out[j])
     for k in range(tip_parent.shape[0]):
         p = tip_parent[k]
         if p < 0:

@@ -84,6 +84,7 @@ class Model:
     layout: TaskLayout
     task_names: tuple[str, ...]
     ancestor: np.ndarray = field(init=False)
+    alpha_trig: np.ndarray = field(init=False)  # (2, n) cos, sin of the DH alphas
 
     def __post_init__(self) -> None:
         n = len(self.joint_names)
@@ -115,6 +116,7 @@ class Model:
         object.__setattr__(self, "ancestor", tree.ancestors(self.parent, self.tip_parent))
         for name in ("dh", "pre", "tip_tool", "qlim", "qdot_max", "q0", "threshold"):
             object.__setattr__(self, name, _frozen(getattr(self, name)))
+        object.__setattr__(self, "alpha_trig", _frozen(tree.alpha_trig(self.dh)))
         for name in ("parent", "tip_parent", "arm", "finger"):
             object.__setattr__(self, name, _frozen(getattr(self, name), np.int64))
         object.__setattr__(self, "fingers", tuple(_frozen(f, np.int64) for f in self.fingers))
@@ -146,9 +148,10 @@ class Model:
 
     def kinematics(self, q: np.ndarray, data: ModelData) -> tuple[np.ndarray, np.ndarray]:
         """x = f(q) and J = df/dq (analytic) into data.x, data.J; returns both (the buffers)."""
-        evaluate(int(self.kind), self.dh, self.parent, self.pre, self.tip_parent, self.tip_tool,
-                 self.ancestor, np.asarray(self.layout.position, dtype=np.int64), q,
-                 data.axes, data.frames, data.tips, data.x, data.J)
+        evaluate(int(self.kind), self.dh, self.alpha_trig, self.parent, self.pre,
+                 self.tip_parent, self.tip_tool, self.ancestor,
+                 np.asarray(self.layout.position, dtype=np.int64), q, data.axes, data.frames,
+                 data.tips, data.x, data.J)
         return data.x, data.J
 
     def task(self, q: np.ndarray) -> np.ndarray:
@@ -200,13 +203,13 @@ class Model:
 
 
 @njit(cache=True)
-def evaluate(kind: int, dh: np.ndarray, parent: np.ndarray, pre: np.ndarray,
-             tip_parent: np.ndarray, tip_tool: np.ndarray, ancestor: np.ndarray,
-             point_axes: np.ndarray, q: np.ndarray, axes: np.ndarray, frames: np.ndarray,
-             tips: np.ndarray, x: np.ndarray, J: np.ndarray) -> None:
+def evaluate(kind: int, dh: np.ndarray, alpha_trig: np.ndarray, parent: np.ndarray,
+             pre: np.ndarray, tip_parent: np.ndarray, tip_tool: np.ndarray,
+             ancestor: np.ndarray, point_axes: np.ndarray, q: np.ndarray, axes: np.ndarray,
+             frames: np.ndarray, tips: np.ndarray, x: np.ndarray, J: np.ndarray) -> None:
     """x = f(q) and J into x, J, the frames into axes, frames, tips (`Model.kinematics`; the
     solver's compiled step calls it too)."""
-    tree.forward(dh, parent, pre, tip_parent, tip_tool, q, axes, frames, tips)
+    tree.forward(dh, parent, pre, tip_parent, tip_tool, q, axes, frames, tips, alpha_trig)
     n = dh.shape[0]
     if kind == 0:  # POINT
         Jp = np.empty((3, n))
