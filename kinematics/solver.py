@@ -102,6 +102,10 @@ class Diagnostics(NamedTuple):
 
 
 _UNLATCHED = gains.LatchState()
+_F64 = np.dtype(np.float64)
+# A named tuple from one tuple of its fields in one C call: its __new__ and _make are Python
+# functions, which cost as much again as the records of a step.
+_record = tuple.__new__
 
 # The workspace's two arrays (`Workspace.tables`, int64, and `Workspace.work`, float64) hold
 # every number of the step: a header of sizes and offsets at the start of `tables`, then the
@@ -570,9 +574,13 @@ def step(model: Model, state: SolverState, q: np.ndarray, reference: Reference,
     if params is not ws.params:
         _use_params(model, ws, params)
     n, m, tables, work = ws.n, ws.m, ws.tables, ws.work
-    x_ref = np.array(reference.x, dtype=float)
-    if x_ref.ndim != 1 or len(x_ref) != m:
-        raise ValueError(f"reference x has shape {x_ref.shape}, expected ({m},)")
+    x_d = reference.x
+    if type(x_d) is np.ndarray and x_d.dtype is _F64 and x_d.shape == (m,):
+        x_ref = x_d.copy()  # np.array(x_d, dtype=float), without parsing a dtype
+    else:
+        x_ref = np.array(x_d, dtype=float)
+        if x_ref.shape != (m,):
+            raise ValueError(f"reference x has shape {x_ref.shape}, expected ({m},)")
     out = np.empty(n + 2 * m)  # qdot, x, e
     if not ws.fused:
         if not _all_finite(q):
@@ -597,10 +605,9 @@ def step(model: Model, state: SolverState, q: np.ndarray, reference: Reference,
                              f"integral need shape ({m},)")
         status, e_norm, lam, stuck = _front_force(tables, work, q, x_ref, out, F_d, F, axes, z,
                                                   integral)
-    if status == _Q_NOT_FINITE:
-        raise ValueError("joint state holds a non-finite value")
-    if status == _REFERENCE_NOT_FINITE:
-        raise ValueError("reference holds a non-finite value")
+    if status:
+        raise ValueError("joint state holds a non-finite value" if status == _Q_NOT_FINITE
+                         else "reference holds a non-finite value")
     if ws.feedforward and reference.xdot is not None:
         g = ws.g
         lam += float(ws.Ke @ reference.xdot) / (float(g @ g) + params.ff_eps)
@@ -609,8 +616,8 @@ def step(model: Model, state: SolverState, q: np.ndarray, reference: Reference,
     latch = state.latch if reference.segment == state.segment else _UNLATCHED
     alphas: tuple[float, float, float] = (0.0, 0.0, 0.0)
     if ws.null_space:
-        inputs = gains.GainInputs._make((q[ws.finger], ws.finger_threshold, ws.finger_qlim,
-                                         e_norm, *ws.policy_constants))
+        inputs = _record(gains.GainInputs, (q[ws.finger], ws.finger_threshold, ws.finger_qlim,
+                                            e_norm, *ws.policy_constants))
         alphas, latch = ws.policy(inputs, latch)
     a1, a2, a3 = alphas
     escape = None
@@ -629,22 +636,20 @@ def step(model: Model, state: SolverState, q: np.ndarray, reference: Reference,
         status, scale, limited = _back(tables, work, q, out, lam, a1, a2, a3)
     qdot = out[:n]
     damped = False
-    if status == _DAMPED:
-        damped = _add_damped_null_space_terms(ws.J, ws.qdot_A, model.arm, model.finger, alphas,
-                                              ws.rate, params, qdot)
-        if escape is not None:
-            qdot += escape
-        scale, limited = _limit(qdot, q, model.qlim, model.qdot_max, params.dt,
-                                params.velocity_limits)
-        if not _all_finite(qdot):
-            status = _QDOT_NOT_FINITE
-    if status == _QDOT_NOT_FINITE:
-        raise FloatingPointError("solver produced a non-finite joint velocity")
-    # _make: the records from one tuple, without a call of their __new__ with each field.
-    new_state = SolverState._make((latch, reference.segment, integral,
-                                   state.stuck_steps + 1 if stuck else 0, escape))
-    diag = Diagnostics._make((out[n:n + m], out[n + m:], e_norm, alphas, lam, latch.latched,
-                              stuck, damped, scale, limited, x_ref))
+    if status:
+        if status == _DAMPED:
+            damped = _add_damped_null_space_terms(ws.J, ws.qdot_A, model.arm, model.finger,
+                                                  alphas, ws.rate, params, qdot)
+            if escape is not None:
+                qdot += escape
+            scale, limited = _limit(qdot, q, model.qlim, model.qdot_max, params.dt,
+                                    params.velocity_limits)
+        if status == _QDOT_NOT_FINITE or not _all_finite(qdot):
+            raise FloatingPointError("solver produced a non-finite joint velocity")
+    new_state = _record(SolverState, (latch, reference.segment, integral,
+                                      state.stuck_steps + 1 if stuck else 0, escape))
+    diag = _record(Diagnostics, (out[n:n + m], out[n + m:], e_norm, alphas, lam, latch.latched,
+                                 stuck, damped, scale, limited, x_ref))
     return qdot, new_state, diag
 
 
