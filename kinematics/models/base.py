@@ -227,13 +227,15 @@ def evaluate(kind: int, dh: np.ndarray, alpha_trig: np.ndarray, parent: np.ndarr
         tree.point_jacobian(axes, ancestor, p, 0, J[0:3])
         tree.angular_jacobian(axes, ancestor, 0, J[3:6])
     else:  # GRASP: three fingertips through the grasp map
+        P = np.empty((3, 3))  # the fingertips' positions, one contiguous row each
+        for k in range(3):
+            for i in range(3):
+                P[k, i] = tips[k, i, 3]
         Jt = np.empty((9, n))
         for k in range(3):
-            tree.point_jacobian(axes, ancestor, np.ascontiguousarray(tips[k, :3, 3]), k,
-                                Jt[3 * k:3 * k + 3])
+            tree.point_jacobian(axes, ancestor, P[k], k, Jt[3 * k:3 * k + 3])
         G = np.empty((9, 9))
-        grasp_map(np.ascontiguousarray(tips[0, :3, 3]), np.ascontiguousarray(tips[1, :3, 3]),
-                  np.ascontiguousarray(tips[2, :3, 3]), x, G)
+        grasp_map(P[0], P[1], P[2], x, G)
         # J = G Jt, each entry summed over i in order from 0.0; a zero of G (the grasp map's
         # position and distance rows are sparse) is skipped: it would add a zero to a sum
         # that is never -0.0, the same bits.
