@@ -40,10 +40,10 @@ A step is two compiled calls on the `Workspace` (Pinocchio's model/data split: t
 immutable, the workspace holds one caller's buffers) with the gain policy, any callable,
 between them: `_front` (the kinematics, the force loop, e, K_E e and J^T K_E e, the stuck test,
 lambda) and `_back` (qdot_A, the null-space terms, the velocity limits). Python keeps what
-needs numpy's LAPACK or a Python object: the escape's SVD, the damped inverses, eq. 8's dot
-products (numpy's, so that the feed-forward gain keeps its bits), the records returned. A model
-whose `kinematics` is not `Model.kinematics` (the Pinocchio peer of `handarm bench solver`) is
-evaluated by its own method, and the step goes on from its x and J.
+needs numpy's LAPACK or a Python object: the escape's SVD, the damped inverses, eq. 8's two
+dot products (numpy's), the records returned. A model whose `kinematics` is not
+`Model.kinematics` (the Pinocchio peer of `handarm bench solver`) is evaluated by its own
+method, and the step goes on from its x and J.
 """
 
 from __future__ import annotations
@@ -103,8 +103,8 @@ class Diagnostics(NamedTuple):
 
 _UNLATCHED = gains.LatchState()
 _F64 = np.dtype(np.float64)
-# A named tuple from one tuple of its fields in one C call: its __new__ and _make are Python
-# functions, which cost as much again as the records of a step.
+# A named tuple from one tuple of its fields, in one C call: the class's own __new__ and
+# _make are Python functions (a step builds three records).
 _record = tuple.__new__
 
 # The workspace's two arrays (`Workspace.tables`, int64, and `Workspace.work`, float64) hold
@@ -160,12 +160,12 @@ class Workspace:
     """Per-caller buffers (Pinocchio-style data) for one model, with the model's and the
     gains' numbers packed for the compiled calls.
 
-    Each array passed into a compiled call costs 50-180 ns of dispatch, so the calls take two
-    of the workspace's: `tables` (its integers: sizes, offsets, the model's indices) and
-    `work` (its floats: the model's constants, the gains, packed again only when `params` is
-    another object, and the step's buffers; `data` and the views below are slices of it).
-    Inside numba an allocation costs less than one more argument: the kernels allocate their
-    small temporaries there.
+    Each array passed into a compiled call adds to its dispatch, a view of one inside the
+    call costs next to nothing, so the calls take two of the workspace's: `tables` (its
+    integers: sizes, offsets, the model's indices) and `work` (its floats: the model's
+    constants, the gains, packed again only when `params` is another object, and the step's
+    buffers; `data` and the views below are slices of it). Inside numba an allocation costs
+    less than one more argument: the kernels allocate their small temporaries there.
     """
 
     data: ModelData
