@@ -94,10 +94,11 @@ def largest_eigenvalue(A: np.ndarray, d: np.ndarray, e: np.ndarray) -> float:
     The tridiagonal form (`_tridiagonalize`), then Laguerre's iteration on its characteristic
     polynomial p(x) = det(xI - T) from Gershgorin's upper bound: p has real roots only, and
     from above the largest one Laguerre's iterates decrease to it, cubically for a simple
-    root, linearly in a cluster; they stop where rounding stops them decreasing. p, p', p''
-    come from the three-term recurrence of tridiagonal determinants, on T scaled by a power of
-    two (exact) so that |T| <= 1 and nothing overflows. Accurate to a few eps |A|, as the
-    eigenvalues of a QL sweep, for a fraction of its work: the sweep finds all n.
+    root, linearly in a cluster; they stop where rounding stops them decreasing (or after 64
+    steps, above the root: a gain capped with it is never larger). p, p', p'' come from the
+    three-term recurrence of tridiagonal determinants, on T scaled by a power of two (exact)
+    so that |T| <= 1 and nothing overflows. Accurate to a few eps |A|, as the eigenvalues of a
+    QL sweep, for a fraction of its work: the sweep finds all n.
     """
     n = A.shape[0]
     _tridiagonalize(A, d, e)
