@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -100,18 +101,22 @@ def finger_first(inputs: GainInputs, state: LatchState) -> tuple[Alphas, LatchSt
     return (a1, (1.0 - a1) * inputs.beta, (1.0 - a1) * inputs.gamma), LatchState(True, a1)
 
 
-def _constant(alphas: Alphas) -> GainPolicy:
-    def policy(inputs: GainInputs, state: LatchState) -> tuple[Alphas, LatchState]:
-        return alphas, state
+@dataclass(frozen=True)
+class Constant:
+    """A policy whose alphas never change (the solver's compiled step evaluates it itself, as
+    it does `finger_first`: no Python call per step)."""
 
-    return policy
+    alphas: Alphas
+
+    def __call__(self, inputs: GainInputs, state: LatchState) -> tuple[Alphas, LatchState]:
+        return self.alphas, state
 
 
 BEHAVIOURS: dict[str, GainPolicy] = {
-    "basic": _constant((0.0, 0.0, 0.0)),  # eq. 9-11 alone: every joint moves
+    "basic": Constant((0.0, 0.0, 0.0)),  # eq. 9-11 alone: every joint moves
     "finger-first": finger_first,  # sec. 4.4, Fig. 8
-    "arm-only": _constant((0.0, 1.0, 0.0)),  # P_P: the finger is blocked (grasped object)
-    "finger-only": _constant((1.0, 0.0, 0.0)),  # P_F / P_H: the arm is blocked
+    "arm-only": Constant((0.0, 1.0, 0.0)),  # P_P: the finger is blocked (grasped object)
+    "finger-only": Constant((1.0, 0.0, 0.0)),  # P_F / P_H: the arm is blocked
 }
 
 

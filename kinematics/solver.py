@@ -36,20 +36,23 @@
    lambda_n(c S) = lambda_n(S) / c); then joints are clipped so q + T qdot stays inside the
    limits (reported as `limited`; it breaks exactness, so it is the last line, not a control).
 
-A step is two compiled calls on the `Workspace` (Pinocchio's model/data split: the model is
-immutable, the workspace holds one caller's buffers) with the gain policy, any callable,
-between them: `_front` (the kinematics, the force loop, e, K_E e and J^T K_E e, the stuck test,
-lambda) and `_back` (qdot_A, the null-space terms, the velocity limits). Python keeps what
-needs numpy's LAPACK or a Python object: the escape's SVD, the damped inverses, eq. 8's two
-dot products (numpy's), the records returned. A model whose `kinematics` is not
-`Model.kinematics` (the Pinocchio peer of `handarm bench solver`) is evaluated by its own
-method, and the step goes on from its x and J.
+A step is one compiled call on the `Workspace` (Pinocchio's model/data split: the model is
+immutable, the workspace holds one caller's buffers): `_step` runs the kinematics, the force
+loop, e, K_E e and J^T K_E e, the stuck test, lambda, the gain policy (a `gains.Constant` or
+`gains.finger_first`, evaluated there with their arithmetic), qdot_A, the null-space terms
+and the velocity limits. A policy that is any other callable runs in Python between two
+compiled calls, `_front` (up to lambda) and `_back` (from qdot_A on), and so do eq. 8's two
+dot products (numpy's) and eq. 19's q_Fd from the reference. Python keeps what needs numpy's
+LAPACK or a Python object: the escape's SVD (a stuck step returns after the front part), the
+damped inverses, the records returned. A model whose `kinematics` is not `Model.kinematics`
+(the Pinocchio peer of `handarm bench solver`) is evaluated by its own method, and the step
+goes on from its x and J. `warm_up` makes each compiled entry's first call.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from typing import NamedTuple
 
@@ -58,7 +61,7 @@ from numba import njit
 
 from . import gains, projectors
 from .linalg import damped_pinv, largest_eigenvalue
-from .models.base import Model, ModelData, TaskLayout, evaluate
+from .models.base import Model, ModelData, TaskKind, TaskLayout, evaluate
 from .rotations import orientation_error
 from .solver_params import LAMBDA_MODES, SolverParams
 
@@ -114,16 +117,21 @@ _record = tuple.__new__
  # in `tables`: the model's indices (ancestor: K x n, 0/1)
  _PARENT, _TIP_PARENT, _ANCESTOR, _POINT_AXES, _ARM, _FINGER,
  # in `work`: the model's constants, the gains (scalars, diagonals of K_E and S), the buffers
- _DH, _ALPHA_TRIG, _PRE, _TIP_TOOL, _QLIM, _QDOT_MAX, _FINGER_Q0, _GAIN, _K_E, _S,
- _JOINT_AXES, _FRAMES, _TIP_FRAMES, _X, _J, _KE, _G, _DIRECTION, _QDOT_A, _RATE) = range(36)
-_HEADER = 36
-# The gains' scalars, at `_GAIN` in `work`.
+ _DH, _ALPHA_TRIG, _PRE, _TIP_TOOL, _QLIM, _QDOT_MAX, _FINGER_Q0, _FINGER_THRESHOLD,
+ _FINGER_QLIM, _GAIN, _K_E, _S, _JOINT_AXES, _FRAMES, _TIP_FRAMES, _X, _J, _KE, _G, _DIRECTION,
+ _QDOT_A, _RATE) = range(38)
+_HEADER = 38
+# The gains' scalars, at `_GAIN` in `work`: the solver's, then the gain policy's (its kind,
+# a constant policy's alphas, eq. 20-22's parameters).
 (_DT, _MODE, _LAM, _STEP_CAP, _STUCK_RATIO, _STUCK_ERROR, _SIGMA_THRESHOLD, _POSTURE_GAIN,
- _VELOCITY_LIMITS, _K_F, _FORCE_KI, _FORCE_LEAD) = range(12)
-_GAINS = 12
+ _VELOCITY_LIMITS, _K_F, _FORCE_KI, _FORCE_LEAD, _POLICY, _A1, _A2, _A3, _E_MAX, _MU, _NU,
+ _BETA, _GAMMA, _HANDOVER) = range(22)
+_GAINS = 22
 _ADAPTIVE = LAMBDA_MODES.index("adaptive")
+# The gain policy: a Python call between the two compiled calls, or evaluated inside one.
+_PYTHON_POLICY, _CONSTANT_POLICY, _FINGER_FIRST = range(3)
 
-# What the compiled calls report.
+# What the compiled calls report (the front part's refusals first).
 _OK, _Q_NOT_FINITE, _REFERENCE_NOT_FINITE, _DAMPED, _QDOT_NOT_FINITE = range(5)
 
 
@@ -179,6 +187,8 @@ class Workspace:
     g: np.ndarray  # J^T K_E e
     qdot_A: np.ndarray
     rate: np.ndarray  # eq. 19's K (q_Fd - q_F)
+    qlim: np.ndarray  # (2, n), and qdot_max: the views the compiled calls pass to `_limit`
+    qdot_max: np.ndarray
     n: int
     m: int
     finger: np.ndarray
@@ -188,6 +198,7 @@ class Workspace:
     null_space: bool  # the model has arm and finger joints: the alpha terms apply
     params: SolverParams | None = None  # what `gains` and the fields below were packed from
     policy: gains.GainPolicy | None = None
+    compiled_policy: bool = False  # a Constant or finger_first: evaluated in the compiled call
     policy_constants: tuple[float, ...] = ()  # GainInputs' fields after e_norm
     feedforward: bool = False
 
@@ -226,7 +237,9 @@ def make_workspace(model: Model) -> Workspace:
     work = _lay_out(header, [
         (_DH, model.dh), (_ALPHA_TRIG, model.alpha_trig), (_PRE, model.pre),
         (_TIP_TOOL, model.tip_tool), (_QLIM, model.qlim), (_QDOT_MAX, model.qdot_max),
-        (_FINGER_Q0, model.q0[model.finger]), (_GAIN, _GAINS),
+        (_FINGER_Q0, model.q0[model.finger]),
+        (_FINGER_THRESHOLD, model.threshold[:, model.finger]),
+        (_FINGER_QLIM, model.qlim[:, model.finger]), (_GAIN, _GAINS),
         (_K_E, m), (_S, n), (_JOINT_AXES, 16 * n), (_FRAMES, 16 * n), (_TIP_FRAMES, 16 * k),
         (_X, m), (_J, m * n), (_KE, m), (_G, n), (_DIRECTION, n), (_QDOT_A, n), (_RATE, nf),
     ], 0, np.float64)
@@ -246,10 +259,11 @@ def make_workspace(model: Model) -> Workspace:
     return Workspace(
         data=data, fused=fused, tables=_read_only(tables), work=work,
         gains=view(_GAIN, _GAINS + m + n), x=x, J=J, Ke=view(_KE, m), g=view(_G, n),
-        qdot_A=view(_QDOT_A, n), rate=view(_RATE, nf), n=n, m=m, finger=model.finger,
+        qdot_A=view(_QDOT_A, n), rate=view(_RATE, nf), qlim=view(_QLIM, 2, n),
+        qdot_max=view(_QDOT_MAX, n), n=n, m=m, finger=model.finger,
         finger_threshold=_read_only(model.threshold[:, model.finger]),
         finger_qlim=_read_only(model.qlim[:, model.finger]),
-        finger_q0=_read_only(view(_FINGER_Q0, nf)), null_space=len(model.arm) > 0 and nf > 0)
+        finger_q0=view(_FINGER_Q0, nf), null_space=len(model.arm) > 0 and nf > 0)
 
 
 @lru_cache(maxsize=64)
@@ -273,8 +287,18 @@ def _use_params(model: Model, ws: Workspace, params: SolverParams) -> None:
         params.stuck_ratio, params.stuck_error_m, params.sigma_threshold, params.posture_gain,
         float(params.velocity_limits), params.K_F, params.force_ki, params.force_lead_m)
     K_E = _task_stiffness(model.layout, params.K_E, params.orientation_length_m)
+    policy = gains.policy(params.behaviour)
+    kind, alphas = _PYTHON_POLICY, (0.0, 0.0, 0.0)
+    if policy is gains.finger_first:
+        kind = _FINGER_FIRST
+    elif isinstance(policy, gains.Constant):
+        kind, alphas = _CONSTANT_POLICY, policy.alphas
+    scalars[[_POLICY, _A1, _A2, _A3, _E_MAX, _MU, _NU, _BETA, _GAMMA, _HANDOVER]] = (
+        kind, *alphas, params.e_max, params.mu, params.nu, params.beta, params.gamma,
+        params.handover_time_s)
     ws.gains[:] = np.concatenate([scalars, K_E, S])
-    ws.policy = gains.policy(params.behaviour)
+    ws.policy = policy
+    ws.compiled_policy = kind != _PYTHON_POLICY
     ws.policy_constants = (params.e_max, params.mu, params.nu, params.beta, params.gamma,
                            params.handover_time_s, params.dt)
     ws.feedforward = params.lambda_mode == "feedforward"
@@ -532,6 +556,90 @@ def _back_with(tables: np.ndarray, work: np.ndarray, q: np.ndarray, out: np.ndar
     return _back_kernel(tables, work, q, out, lam, a1, a2, a3, q_Fd, stuck, escape)
 
 
+@njit(cache=True)
+def _compiled_policy(tables: np.ndarray, work: np.ndarray, q: np.ndarray, e_norm: float,
+                     latched: bool, alpha1: float) -> tuple[float, float, float, bool, float]:
+    """The alphas and the latch (latched, alpha1) of a `gains.Constant` or of
+    `gains.finger_first` with `gains.eq20`: their arithmetic and comparisons in their order
+    (Python's min(a, b) is b if b < a else a, max(a, b) b if b > a else a)."""
+    gain = _floats(tables, work, _GAIN, _GAINS)
+    if gain[_POLICY] == _CONSTANT_POLICY:
+        return gain[_A1], gain[_A2], gain[_A3], latched, alpha1
+    nf = tables[_FINGER_N]
+    finger = _ints(tables, _FINGER, nf)
+    threshold = _matrix(tables, work, _FINGER_THRESHOLD, 2, nf)
+    qlim = _matrix(tables, work, _FINGER_QLIM, 2, nf)
+    dq = 0.0
+    q_broken = False
+    for i in range(nf):
+        qi = q[finger[i]]
+        if qi < threshold[0, i]:
+            side_t, side_l = threshold[0, i], qlim[0, i]
+        elif qi > threshold[1, i]:
+            side_t, side_l = threshold[1, i], qlim[1, i]
+        else:
+            continue
+        q_broken = True
+        to_limit = abs(qi - side_l)
+        ratio = math.inf if to_limit <= 1e-12 else abs(qi - side_t) / to_limit
+        if ratio > dq:
+            dq = ratio
+    e_broken = e_norm >= gain[_E_MAX]
+    if not (q_broken or e_broken):
+        if not latched:
+            return 1.0, 0.0, 0.0, latched, alpha1
+        value = 1.0
+    else:
+        exponent = 0.0
+        if q_broken:
+            exponent += gain[_MU] * dq
+        if e_broken:
+            exponent += gain[_NU] * (e_norm - gain[_E_MAX])
+        value = math.exp(-exponent)
+    previous = (alpha1 if latched else 1.0) * math.exp(-gain[_DT] / gain[_HANDOVER])
+    a1 = value if value < previous else previous
+    return a1, (1.0 - a1) * gain[_BETA], (1.0 - a1) * gain[_GAMMA], True, a1
+
+
+@njit(cache=True)
+def _step_kernel(tables: np.ndarray, work: np.ndarray, q: np.ndarray, x_ref: np.ndarray,
+                 out: np.ndarray, force: bool, F_d: np.ndarray, F: np.ndarray,
+                 axes: np.ndarray, z: np.ndarray, z_out: np.ndarray, latched: bool,
+                 alpha1: float) -> tuple:
+    """`_front_kernel`, the compiled gain policy and `_back_kernel` in one call: (status,
+    |e| over the motion rows, lambda, stuck, a1, a2, a3, latched, alpha1, velocity scale,
+    limited). A stuck step returns after `_front_kernel`: the escape is the caller's."""
+    status, e_norm, lam, stuck = _front_kernel(tables, work, q, x_ref, out, force, F_d, F,
+                                               axes, z, z_out)
+    if status or stuck:
+        return status, e_norm, lam, stuck, 0.0, 0.0, 0.0, latched, alpha1, 1.0, False
+    a1 = a2 = a3 = 0.0
+    if tables[_ARM_N] and tables[_FINGER_N]:
+        a1, a2, a3, latched, alpha1 = _compiled_policy(tables, work, q, e_norm, latched, alpha1)
+    status, scale, limited = _back_kernel(
+        tables, work, q, out, lam, a1, a2, a3,
+        _floats(tables, work, _FINGER_Q0, tables[_FINGER_N]), False, out[:0])
+    return status, e_norm, lam, stuck, a1, a2, a3, latched, alpha1, scale, limited
+
+
+@njit(cache=True)
+def _step(tables: np.ndarray, work: np.ndarray, q: np.ndarray, x_ref: np.ndarray,
+          out: np.ndarray, latched: bool, alpha1: float) -> tuple:
+    """`_step_kernel` without a force reference."""
+    no_rows = x_ref[:0]
+    return _step_kernel(tables, work, q, x_ref, out, False, no_rows, no_rows,
+                        np.zeros(0, dtype=np.bool_), no_rows, no_rows, latched, alpha1)
+
+
+@njit(cache=True)
+def _step_force(tables: np.ndarray, work: np.ndarray, q: np.ndarray, x_ref: np.ndarray,
+                out: np.ndarray, F_d: np.ndarray, F: np.ndarray, axes: np.ndarray,
+                z: np.ndarray, z_out: np.ndarray, latched: bool, alpha1: float) -> tuple:
+    """`_step_kernel` with the force loop on the rows `axes`."""
+    return _step_kernel(tables, work, q, x_ref, out, True, F_d, F, axes, z, z_out, latched,
+                        alpha1)
+
+
 def _add_damped_null_space_terms(J: np.ndarray, qdot_A: np.ndarray, arm: np.ndarray,
                                  finger: np.ndarray, alphas: gains.Alphas, rate: np.ndarray,
                                  params: SolverParams, qdot: np.ndarray) -> bool:
@@ -591,49 +699,68 @@ def step(model: Model, state: SolverState, q: np.ndarray, reference: Reference,
     integral = state.force_integral
     if integral is None:
         integral = np.zeros(m)
-    if reference.force is None:
-        status, e_norm, lam, stuck = _front(tables, work, q, x_ref, out)
-    else:
+    latch = state.latch if reference.segment == state.segment else _UNLATCHED
+    # One compiled call where the policy is compiled and Python has no part before the null
+    # space terms (eq. 8's numpy dot products, a q_Fd to convert); else two, the policy between.
+    one_call = ws.compiled_policy and reference.q_finger is None and not (
+        ws.feedforward and reference.xdot is not None)
+    force = reference.force
+    if force is not None:
         if measured_force is None:
             raise ValueError("a force reference needs a measured force")
-        F_d, F = (np.ascontiguousarray(reference.force, dtype=float),
-                  np.ascontiguousarray(measured_force, dtype=float))
-        axes = np.ascontiguousarray(reference.force_axes, dtype=bool)
+        # Copies: the compiled calls' argument types stay those `warm_up` loads (a read-only
+        # or strided array would be compiled for anew at its first step).
+        F_d, F = np.array(force, dtype=float), np.array(measured_force, dtype=float)
+        axes = np.array(reference.force_axes, dtype=bool)
         z, integral = integral, np.empty(m)
         if not F_d.shape == F.shape == axes.shape == z.shape == (m,):
             raise ValueError(f"force reference, measured force, force axes and the force "
                              f"integral need shape ({m},)")
+    if one_call:
+        if force is None:
+            result = _step(tables, work, q, x_ref, out, latch.latched, latch.alpha1)
+        else:
+            result = _step_force(tables, work, q, x_ref, out, F_d, F, axes, z, integral,
+                                 latch.latched, latch.alpha1)
+        status, e_norm, lam, stuck = result[:4]
+    elif force is None:
+        status, e_norm, lam, stuck = _front(tables, work, q, x_ref, out)
+    else:
         status, e_norm, lam, stuck = _front_force(tables, work, q, x_ref, out, F_d, F, axes, z,
                                                   integral)
-    if status:
+    if status and status <= _REFERENCE_NOT_FINITE:  # the refusals of the front part
         raise ValueError("joint state holds a non-finite value" if status == _Q_NOT_FINITE
                          else "reference holds a non-finite value")
-    if ws.feedforward and reference.xdot is not None:
-        g = ws.g
-        lam += float(ws.Ke @ reference.xdot) / (float(g @ g) + params.ff_eps)
-
-    # Behaviour: alpha gains and null-space terms.
-    latch = state.latch if reference.segment == state.segment else _UNLATCHED
-    alphas: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    if ws.null_space:
-        inputs = _record(gains.GainInputs, (q[ws.finger], ws.finger_threshold, ws.finger_qlim,
-                                            e_norm, *ws.policy_constants))
-        alphas, latch = ws.policy(inputs, latch)
-    a1, a2, a3 = alphas
     escape = None
-    if stuck or reference.q_finger is not None:
-        q_Fd = ws.finger_q0
-        if reference.q_finger is not None:
-            q_Fd = np.ascontiguousarray(reference.q_finger, dtype=float)
-            if q_Fd.shape != ws.finger_q0.shape:
-                raise ValueError(f"q_finger has shape {q_Fd.shape}, expected "
-                                 f"{ws.finger_q0.shape}")
-        if stuck:
-            escape = _escape(model, ws.J, q, params.escape_speed, state.escape)
-        status, scale, limited = _back_with(tables, work, q, out, lam, a1, a2, a3, q_Fd, stuck,
-                                            out[:0] if escape is None else escape)
+    if one_call and not stuck:
+        status, _, _, _, a1, a2, a3, latched, alpha1, scale, limited = result
+        alphas = (a1, a2, a3)
+        if latched:
+            latch = _record(gains.LatchState, (True, alpha1))
     else:
-        status, scale, limited = _back(tables, work, q, out, lam, a1, a2, a3)
+        if ws.feedforward and reference.xdot is not None:
+            g = ws.g
+            lam += float(ws.Ke @ reference.xdot) / (float(g @ g) + params.ff_eps)
+        # Behaviour: alpha gains and null-space terms.
+        alphas = (0.0, 0.0, 0.0)
+        if ws.null_space:
+            inputs = _record(gains.GainInputs, (q[ws.finger], ws.finger_threshold,
+                                                ws.finger_qlim, e_norm, *ws.policy_constants))
+            alphas, latch = ws.policy(inputs, latch)
+        a1, a2, a3 = alphas
+        if stuck or reference.q_finger is not None:
+            q_Fd = ws.finger_q0
+            if reference.q_finger is not None:
+                q_Fd = np.array(reference.q_finger, dtype=float)
+                if q_Fd.shape != ws.finger_q0.shape:
+                    raise ValueError(f"q_finger has shape {q_Fd.shape}, expected "
+                                     f"{ws.finger_q0.shape}")
+            if stuck:
+                escape = _escape(model, ws.J, q, params.escape_speed, state.escape)
+            status, scale, limited = _back_with(tables, work, q, out, lam, a1, a2, a3, q_Fd,
+                                                stuck, out[:0] if escape is None else escape)
+        else:
+            status, scale, limited = _back(tables, work, q, out, lam, a1, a2, a3)
     qdot = out[:n]
     damped = False
     if status:
@@ -642,7 +769,7 @@ def step(model: Model, state: SolverState, q: np.ndarray, reference: Reference,
                                                   alphas, ws.rate, params, qdot)
             if escape is not None:
                 qdot += escape
-            scale, limited = _limit(qdot, q, model.qlim, model.qdot_max, params.dt,
+            scale, limited = _limit(qdot, q, ws.qlim, ws.qdot_max, params.dt,
                                     params.velocity_limits)
         if status == _QDOT_NOT_FINITE or not _all_finite(qdot):
             raise FloatingPointError("solver produced a non-finite joint velocity")
@@ -651,6 +778,35 @@ def step(model: Model, state: SolverState, q: np.ndarray, reference: Reference,
     diag = _record(Diagnostics, (out[n:n + m], out[n + m:], e_norm, alphas, lam, latch.latched,
                                  stuck, damped, scale, limited, x_ref))
     return qdot, new_state, diag
+
+
+def _no_alphas(inputs: gains.GainInputs, state: gains.LatchState,
+               ) -> tuple[gains.Alphas, gains.LatchState]:
+    return (0.0, 0.0, 0.0), state
+
+
+def warm_up(model: Model, params: SolverParams) -> None:
+    """Call, once, every compiled entry a step of `model` may make, on a scratch workspace:
+    numba loads (or compiles) a kernel at its first call, and a step that first takes a path
+    in a live loop (a stuck step, a damped one) would stall it there. The kernels' argument
+    types are the same for every model and every SolverParams."""
+    ws = make_workspace(model)
+    state, q = initial_state(model), model.q0.copy()
+    x = model.task(q)
+    references = [Reference(x=x)]
+    if model.kind is TaskKind.POINT:
+        axes = np.zeros(model.m, dtype=bool)
+        axes[0] = True
+        references.append(Reference(x=x, force=np.zeros(model.m), force_axes=axes))
+    for behaviour in (params.behaviour, _no_alphas):  # one compiled call, then two
+        for ref in references:
+            step(model, state, q, ref, np.zeros(model.m), replace(params, behaviour=behaviour),
+                 ws)
+    n, out = ws.n, np.zeros(ws.n + 2 * ws.m)
+    _back_with(ws.tables, ws.work, q, out, 0.0, 0.0, 0.0, 0.0, ws.finger_q0, True,
+               np.zeros(n))  # a stuck step, or one with eq. 19's q_Fd
+    _limit(out[:n], q, ws.qlim, ws.qdot_max, params.dt, params.velocity_limits)  # damped
+    _all_finite(out[:n])
 
 
 def initial_state(model: Model) -> SolverState:
@@ -663,4 +819,4 @@ def integrate(q: np.ndarray, qdot: np.ndarray, dt: float) -> np.ndarray:
 
 
 __all__ = ["Diagnostics", "Reference", "SolverParams", "SolverState", "Workspace",
-           "initial_state", "integrate", "make_workspace", "step"]
+           "initial_state", "integrate", "make_workspace", "step", "warm_up"]

@@ -176,11 +176,13 @@ class Kinematics:
 def warm_up(params: SolverParams) -> int:
     """Run every path of the solver once per model before going live: numba compiles (or
     loads from its cache) each kernel at its first call, and a first call in the loop (e.g.
-    at the latch handover of Figs. 11-13's line) would stall it past the watchdog.
+    at the latch handover of Figs. 11-13's line, or at a stuck or damped step, which the
+    tasks below may not reach: `solver.warm_up`) would stall it past the watchdog.
     Returns the steps run."""
     steps = 0
     for name in MODEL_JOINTS:
         model = models.get(name)
+        solver.warm_up(model, params)
         q0 = np.zeros(msg.SYSTEM_JOINTS)
         q0[MODEL_JOINTS[name]] = model.q0
         tasks = [Task(name="warm-up", kind="line", model=name, length_m=0.15, duration_s=5.0,

@@ -3,12 +3,18 @@
 from __future__ import annotations
 
 import itertools
+import json
+import subprocess
+import sys
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
+from numba.core.dispatcher import Dispatcher
 
-from handarm.kinematics import gains, models, solver
+from handarm.kinematics import gains, grasp, linalg, models, projectors, rotations, solver, tree
+from handarm.kinematics.models import base
 from handarm.kinematics.models.base import Model, TaskKind, TaskLayout
 from handarm.kinematics.models.builder import JointTable, TreeBuilder
 from handarm.kinematics.solver import Reference
@@ -206,3 +212,56 @@ def test_joint_limits_are_never_crossed() -> None:
     qdot, _, _ = one_step(m, q, x_d, params)
     q_next = q + params.dt * qdot
     assert np.all(q_next >= m.qlim[0] - 1e-15) and np.all(q_next <= m.qlim[1] + 1e-15)
+
+
+KERNEL_MODULES = (solver, projectors, linalg, tree, base, grasp, rotations)
+
+
+def _python_policy(inputs: gains.GainInputs, state: gains.LatchState,
+                   ) -> tuple[gains.Alphas, gains.LatchState]:
+    return (0.5, 0.5, 0.5), state
+
+
+def compiled() -> dict[str, int]:
+    """The number of compiled signatures of every kernel a solver step may call."""
+    return {f"{module.__name__}.{name}": len(f.signatures) for module in KERNEL_MODULES
+            for name, f in vars(module).items() if isinstance(f, Dispatcher)}
+
+
+def compiled_after_the_warm_up() -> dict[str, int]:
+    """The kernels' signatures compiled, after `solver.warm_up` of one model, by steps on
+    every model down every path: one compiled call and two (a Python policy, eq. 8, eq. 19's
+    q_Fd), force rows, damped and stuck steps, in this process."""
+    solver.warm_up(models.get("planar4"), SolverParams())
+    before = compiled()
+    for name in models.names():
+        m = models.get(name)
+        q = m.q0.copy()  # writable, as a caller's (the model's own arrays are read-only)
+        for params in (SolverParams(), SolverParams(behaviour="arm-only"),
+                       replace(SolverParams(), behaviour=_python_policy),
+                       SolverParams(lambda_mode="feedforward")):
+            for ref in ({}, {"xdot": np.ones(m.m)}, {"q_finger": m.q0[m.finger]}):
+                one_step(m, q, offset_target(m, q), params, **ref)
+        if m.kind is TaskKind.POINT:
+            axes = np.zeros(m.m, dtype=bool)
+            axes[0] = True
+            for params in (SolverParams(), replace(SolverParams(), behaviour=_python_policy)):
+                solver.step(m, solver.initial_state(m), q,
+                            Reference(x=m.task(q), force=np.ones(m.m), force_axes=axes),
+                            np.zeros(m.m), params)
+    test_near_singular_finger_is_damped_and_reported_never_nan()
+    test_stuck_condition_is_detected_and_left()
+    return {name: n - before.get(name, 0) for name, n in compiled().items()
+            if n != before.get(name, 0)}
+
+
+def test_the_warm_up_compiles_every_kernel_a_step_calls() -> None:
+    """A kernel first called in a live loop would stall it: after `solver.warm_up` (of any
+    model: the kernels' argument types are the same for all), steps down every path compile
+    nothing more. In a process of its own (this one has compiled them all)."""
+    code = ("import json, test_solver as t; "
+            "print(json.dumps(t.compiled_after_the_warm_up()))")
+    out = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).parent,
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout.splitlines()[-1]) == {}

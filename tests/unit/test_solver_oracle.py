@@ -191,3 +191,42 @@ def test_largest_eigenvalue_is_eigvalsh_s_largest() -> None:
             assert abs(got - expected[-1]) <= 1e-14 * np.abs(expected).max()
     assert largest_eigenvalue(np.zeros((3, 3)), np.empty(3), np.empty(3)) == 0.0
     assert largest_eigenvalue(np.diag([1.0, 3.0, 2.0]), np.empty(3), np.empty(3)) == 3.0
+
+
+def _in_python(policy: gains.GainPolicy) -> gains.GainPolicy:
+    """The same policy as a Python callable: the step calls it between two compiled calls."""
+    def call(inputs: gains.GainInputs, state: gains.LatchState,
+             ) -> tuple[gains.Alphas, gains.LatchState]:
+        return policy(inputs, state)
+
+    return call
+
+
+@pytest.mark.parametrize("behaviour", ["finger-first", "arm-only", "finger-only"])
+@pytest.mark.parametrize("name", ["planar4", "puma-finger", "hand-arm"])
+def test_the_compiled_policies_give_the_python_policies_bits(name: str, behaviour: str) -> None:
+    """One compiled call (the named policies) against two with the same policy called from
+    Python: along a line that trips the latch and hands over to the arm, and at random
+    steps."""
+    model = models.get(name)
+    compiled = SolverParams(behaviour=behaviour)
+    python = replace(compiled, behaviour=_in_python(gains.policy(behaviour)))
+    ws, ws_python = solver.make_workspace(model), solver.make_workspace(model)
+    q, state = model.q0.copy(), solver.initial_state(model)
+    x0 = model.task(q)
+    direction = np.zeros(model.m)
+    direction[list(model.layout.position)] = 1.0
+    steps = [(state, q, Reference(x=x0 + 0.2 * direction), None)]
+    rng = np.random.default_rng(9)
+    latched = 0
+    for k in range(800):
+        state, q, ref, measured = steps[-1] if k < 600 else random_step(model, compiled, rng)
+        fast = solver.step(model, state, q, ref, measured, compiled, ws)
+        slow = solver.step(model, state, q, ref, measured, python, ws_python)
+        for a, b in [(fast[0], slow[0]), (fast[2].x, slow[2].x), (fast[2].e, slow[2].e)]:
+            assert np.array_equal(a.view(np.int64), b.view(np.int64))
+        assert fast[2][2:-1] == slow[2][2:-1] and fast[1].latch == slow[1].latch
+        latched += fast[2].latched
+        if k < 600:
+            steps.append((fast[1], q + compiled.dt * fast[0], ref, None))
+    assert behaviour != "finger-first" or latched > 0
