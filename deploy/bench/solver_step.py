@@ -2,7 +2,10 @@
 
 The step timed is the whole modified scheme: kinematics, the adaptive gain with its cap, all
 three null-space terms (a constant policy a = (0.3, 0.7, 0.7) keeps P_F, P_P and the posture
-term active), the velocity scaling, along a moving reference, closed on the ideal plant.
+term active), the velocity scaling, along a moving reference, closed on the ideal plant. The
+policy is a Python function (`--policy python`: the step's two compiled calls, the policy
+called between them) or the same alphas as a `gains.Constant` (`--policy compiled`: one
+compiled call, as for the named behaviours).
 Where the optional `pin` extra is installed, the same step with Pinocchio's kinematics runs in
 the same invocation and the ratio ours / Pinocchio-backed is printed.
 """
@@ -33,10 +36,14 @@ def _all_terms(inputs: gains.GainInputs, state: gains.LatchState,
     return (0.3, 0.7, 0.7), state
 
 
+POLICIES: dict[str, gains.GainPolicy] = {"python": _all_terms,
+                                         "compiled": gains.Constant((0.3, 0.7, 0.7))}
+
+
 def time_steps(model: Model, steps: int, progress: Callable[[float], None] | None = None,
-               ) -> np.ndarray:
+               policy: str = "python") -> np.ndarray:
     """Wall time (s) of each of `steps` solver steps on `model` (after a warm-up)."""
-    params = replace(SolverParams(), behaviour=_all_terms)
+    params = replace(SolverParams(), behaviour=POLICIES[policy])
     ws = solver.make_workspace(model)
     state = solver.initial_state(model)
     q = model.q0.copy()
@@ -73,23 +80,25 @@ def _stats(samples: np.ndarray) -> dict[str, float]:
     return {"median_us": float(np.median(us)), "p99_us": float(np.percentile(us, 99))}
 
 
-def bench(names: list[str], steps: int, progress: ProgressLine | None) -> dict[str, Any]:
+def bench(names: list[str], steps: int, progress: ProgressLine | None,
+          policy: str = "python") -> dict[str, Any]:
     results: dict[str, Any] = {}
     for name in names:
         ours = _stats(time_steps(models.get(name), steps, progress and (
-            lambda f, n=name: progress.update(f"bench {n}", f))))
+            lambda f, n=name: progress.update(f"bench {n}", f)), policy))
         peer_model = pinocchio_peer.pinocchio_model(name)
         if peer_model is None:
             ours.update(peer_median_us=None, ratio=None)
         else:
             theirs = _stats(time_steps(peer_model, steps, progress and (
-                lambda f, n=name: progress.update(f"bench {n} (pinocchio)", f))))
+                lambda f, n=name: progress.update(f"bench {n} (pinocchio)", f)), policy))
             ours.update(peer_median_us=theirs["median_us"],
                         ratio=ours["median_us"] / theirs["median_us"])
         if progress:
             progress.update(f"bench {name}", 1.0)
         results[name] = ours
-    return {"models": results, "steps": steps, "peer": pinocchio_peer.describe()}
+    return {"models": results, "steps": steps, "policy": policy,
+            "peer": pinocchio_peer.describe()}
 
 
 def register_bench(sub: argparse._SubParsersAction) -> None:
@@ -98,6 +107,9 @@ def register_bench(sub: argparse._SubParsersAction) -> None:
                    "for the reported figures)")
     p.add_argument("--model", action="append", choices=list(models.names()),
                    help="only these models (repeatable)")
+    p.add_argument("--policy", choices=list(POLICIES), default="python",
+                   help="the constant alphas as a Python function (two compiled calls per "
+                   "step) or as a gains.Constant (one)")
     p.add_argument("--json", action="store_true", help="print the results as JSON")
     p.set_defaults(func=cmd_bench)
 
@@ -106,12 +118,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.steps < 1:
         raise ValueError("--steps must be >= 1")
     names = args.model or list(models.names())
-    result = bench(names, args.steps, None if args.json else ProgressLine())
+    result = bench(names, args.steps, None if args.json else ProgressLine(), args.policy)
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
     rows = [[n, r["median_us"], r["p99_us"], r["peer_median_us"], r["ratio"]]
             for n, r in result["models"].items()]
     print(table(["model", "median us", "p99 us", "pinocchio median us", "ratio"], rows))
-    print(f"{args.steps} steps per model; peer: {result['peer']}")
+    print(f"{args.steps} steps per model; policy: {args.policy}; peer: {result['peer']}")
     return 0
