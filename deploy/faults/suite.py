@@ -268,13 +268,18 @@ def corrupt(run: FaultRun) -> None:
 
 
 def infeasible(run: FaultRun) -> None:
-    """A compromised servo_comm session sends set-points no controller may apply."""
+    """A compromised servo_comm sends set-points no controller may apply: in the owner's
+    name and epoch (any other is refused as foreign before the limits are looked at), its
+    seqs running on from the last one applied (a refused set-point does not advance the
+    sequence, so servo_comm's own go on being applied)."""
     run.moving(1.0)
     model = models.get("hand-arm")
     sl = msg.CONTROLLER_SLICES["puma"]
     lo, hi, vmax = model.qlim[0, sl], model.qlim[1, sl], model.qdot_max[sl]
     with run.op.lock:
-        q_now = np.asarray(run.op.controllers["puma"]["hold_q"], dtype=float)
+        status = run.op.controllers["puma"]
+        q_now = np.asarray(status["hold_q"], dtype=float)
+        owner, owner_epoch = status["owner"], status["owner_epoch"]
     kinds: list[tuple[str, np.ndarray, np.ndarray]] = [
         ("+2.5 rad step", np.clip(q_now + 2.5, lo, hi), np.zeros(6)),
         ("twice the velocity limit", q_now, 2 * vmax),
@@ -286,7 +291,11 @@ def infeasible(run: FaultRun) -> None:
     limits = invalid = 0
     with run.session_as("servo_comm") as zs:
         pub = session.Bus(zs, run.cfg.bus.deployment).publisher(keys.CTRL_SETPOINT, "puma")
-        enc = codec.Encoder(msg.SETPOINT, "servo_comm/rogue", joints=6)
+        enc = codec.Encoder(msg.SETPOINT, owner, epoch=owner_epoch, joints=6)
+        sub = zs.declare_subscriber(keys.key(run.cfg.bus.deployment, keys.CTRL_STATE, "puma"))
+        enc.seq = codec.decode(msg.CONTROLLER_STATE, sub.recv().payload.to_bytes(),
+                               msg.CONTROLLER_JOINTS["puma"])["setpoint_seq"]
+        sub.undeclare()
         for _, q, qdot in kinds:
             limits += _paced(lambda q=q, qdot=qdot: pub.put(enc.encode(
                 {"controller": "puma", "q": q, "qdot": qdot})), 1000.0, count=INFEASIBLE_EACH)
