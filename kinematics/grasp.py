@@ -20,7 +20,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .rotations import rotvec_from_matrix
+from .rotations import rotvec_from_matrix, skew_into
 
 
 @njit(cache=True)
@@ -36,18 +36,6 @@ def _cross(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
     out[0] = a[1] * b[2] - a[2] * b[1]
     out[1] = a[2] * b[0] - a[0] * b[2]
     out[2] = a[0] * b[1] - a[1] * b[0]
-
-
-@njit(cache=True)
-def _skew(v: np.ndarray, out: np.ndarray) -> None:
-    """out = [v]x (rotations.skew, into a buffer)."""
-    out[0, 0] = out[1, 1] = out[2, 2] = 0.0
-    out[0, 1] = -v[2]
-    out[0, 2] = v[1]
-    out[1, 0] = v[2]
-    out[1, 2] = -v[0]
-    out[2, 0] = -v[1]
-    out[2, 1] = v[0]
 
 
 @njit(cache=True)
@@ -94,11 +82,11 @@ def grasp_map(p1: np.ndarray, p2: np.ndarray, p3: np.ndarray, x_out: np.ndarray,
     # Orientation rows: omega = Mu u_dot + Mw w_dot.
     _tangent_projector(ex, lu, Dx)
     _tangent_projector(ez, ln, Dz)
-    _skew(w, Sw)
-    _skew(u, Su)
-    _skew(ex, Sx)
-    _skew(ey, Sy)
-    _skew(ez, Sz)
+    skew_into(w, Sw)
+    skew_into(u, Su)
+    skew_into(ex, Sx)
+    skew_into(ey, Sy)
+    skew_into(ez, Sz)
     _mm3(Dz, Sw, Zu)  # Zu = -Dz [w]x
     for i in range(3):
         for j in range(3):

@@ -16,14 +16,21 @@ from numba import njit
 @njit(cache=True)
 def skew(v: np.ndarray) -> np.ndarray:
     """[v]x, the matrix of the cross product v x (.)."""
-    out = np.zeros((3, 3))
+    out = np.empty((3, 3))
+    skew_into(v, out)
+    return out
+
+
+@njit(cache=True)
+def skew_into(v: np.ndarray, out: np.ndarray) -> None:
+    """out = [v]x (`skew` without the allocation)."""
+    out[0, 0] = out[1, 1] = out[2, 2] = 0.0
     out[0, 1] = -v[2]
     out[0, 2] = v[1]
     out[1, 0] = v[2]
     out[1, 2] = -v[0]
     out[2, 0] = -v[1]
     out[2, 1] = v[0]
-    return out
 
 
 @njit(cache=True)
