@@ -27,8 +27,7 @@ from handarm import config
 from handarm.config import add_config_options
 from handarm.console import table
 from handarm.deploy.record.hops import HOPS, percentiles_us
-from handarm.deploy.system.launch import NICE, System, launch
-from handarm.supervisor.rate import decimation
+from handarm.deploy.system.launch import NICE, System, kinematics_rate, launch
 
 from . import relay
 
@@ -53,11 +52,7 @@ def register_bench(sub: argparse._SubParsersAction) -> None:
 def cmd_bench(args: argparse.Namespace) -> int:
     if not args.duration > 0:
         raise ValueError(f"--duration must be > 0, got {args.duration}")
-    cfg = config.load(args.config, args.overrides)
-    rate = cfg.supervisor.kinematics.rate_hz if args.rate is None else args.rate
-    if not rate > 0:
-        raise ValueError(f"--rate must be > 0, got {rate}")
-    decimation(rate, cfg.emulator.tick_s)  # a clear error before anything starts
+    rate = kinematics_rate(args.config, args.overrides, args.rate)
     out = args.out or Path("runs") / f"bench-latency-{time.strftime('%Y%m%d-%H%M%S')}"
     result = measure(rate, args.duration, args.config, args.overrides, out,
                      progress=not args.json)

@@ -42,6 +42,7 @@ from handarm.runtime.net import free_port, wait_listening, wait_socket
 from handarm.runtime.signals import StopFlag
 from handarm.servo_emulator import process as emulator
 from handarm.supervisor import force_acq, kinematics_board
+from handarm.supervisor.rate import decimation
 from handarm.supervisor.task import to_toml
 
 from . import launch_scenarios
@@ -471,6 +472,19 @@ def timing_overrides(cfg: config.Config) -> list[str]:
         return []
     watchdog = min(max(cfg.emulator.watchdog_s, 4 * period), 0.2)
     return [f"emulator.setpoint_period_s={period!r}", f"emulator.watchdog_s={watchdog!r}"]
+
+
+def kinematics_rate(config_path: Path | None, overrides: list[str], rate: float | None
+                    ) -> float:
+    """The kinematics rate a launch with this configuration runs at: `rate` (a `--rate`), or
+    the configuration's; a ValueError before anything starts unless it is > 0 and divides the
+    servo rate."""
+    cfg = config.load(config_path, overrides)
+    rate = cfg.supervisor.kinematics.rate_hz if rate is None else rate
+    if not rate > 0:
+        raise ValueError(f"--rate must be > 0, got {rate}")
+    decimation(rate, cfg.emulator.tick_s)
+    return rate
 
 
 def write_json(path: Path, obj: dict[str, Any]) -> None:
