@@ -15,6 +15,8 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -69,6 +71,36 @@ def wait_running(run: Path, proc: subprocess.Popen[str]) -> None:
         assert mode != "SAFE_HOLD", status
         assert proc.poll() is None and time.monotonic() < end, "the system is not RUNNING"
         time.sleep(0.5)
+
+
+@dataclass
+class Launched:
+    """A launched hold: its process and endpoint; after it ended, its summary and stderr."""
+
+    proc: subprocess.Popen[str]
+    endpoint: str = ""
+    summary: dict[str, Any] = field(default_factory=dict)
+    stderr: str = ""
+
+
+@contextlib.contextmanager
+def running_hold(run: Path) -> Iterator[Launched]:
+    """`handarm launch --scenario hold` into `run`, RUNNING; on leaving, Ctrl-C (which ends an
+    interactive run normally) and its end, which must be a clean exit."""
+    proc = subprocess.Popen([*HANDARM, "launch", "--scenario", "hold", "--out", str(run),
+                             "--json", "--no-plots", *CI],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    launched = Launched(proc)
+    try:
+        wait_running(run, proc)
+        launched.endpoint = json.loads((run / "launch.json").read_text())["endpoint"]
+        yield launched
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+        stdout, launched.stderr = proc.communicate(timeout=TIMEOUT_S)
+    assert proc.returncode == 0, launched.stderr[-3000:]
+    launched.summary = json.loads(stdout)
 
 
 def read_back(path: Path) -> tuple[dict[int, Any], dict[int, Any], dict[int, Any],
@@ -185,13 +217,8 @@ def test_a_flood_on_the_operator_key_stalls_no_board(tmp_path: Path) -> None:
     stall their session's whole reception, and the input they wait for with it (seen: force_acq
     stopped and never answered again). The system keeps running and force_acq answers."""
     run = tmp_path / "run"
-    proc = subprocess.Popen([*HANDARM, "launch", "--scenario", "hold", "--out", str(run),
-                             "--json", "--no-plots", *CI],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        wait_running(run, proc)
-        endpoint = json.loads((run / "launch.json").read_text())["endpoint"]
-        with session.open_session(session.make_config("client", [endpoint])) as zs:
+    with running_hold(run) as launched:
+        with session.open_session(session.make_config("client", [launched.endpoint])) as zs:
             pub = zs.declare_publisher("handarm/default/ops/command")
             for i in range(20_000):
                 pub.put(b"\xc1" * (8 + i % 8))  # never a msgpack map
@@ -200,12 +227,7 @@ def test_a_flood_on_the_operator_key_stalls_no_board(tmp_path: Path) -> None:
         assert ctl(run, "tare")["detail"].startswith("tare over the next")
         status = ctl(run, "status")
         assert status["mode"] == "RUNNING", status
-    finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)  # Ctrl-C ends an interactive run normally
-        stdout, stderr = proc.communicate(timeout=TIMEOUT_S)
-    assert proc.returncode == 0, stderr[-3000:]
-    assert json.loads(stdout)["safe_holds"] == []
+    assert launched.summary["safe_holds"] == []
 
 
 def test_a_foreign_epoch_set_point_is_refused_and_a_reset_resumes(tmp_path: Path) -> None:
@@ -215,13 +237,8 @@ def test_a_foreign_epoch_set_point_is_refused_and_a_reset_resumes(tmp_path: Path
     reset resumes it under servo_comm again. The controller's statuses are read back from the
     recording (a plain client's subscription may miss some: the router never waits for it)."""
     run = tmp_path / "run"
-    proc = subprocess.Popen([*HANDARM, "launch", "--scenario", "hold", "--out", str(run),
-                             "--json", "--no-plots", *CI],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        wait_running(run, proc)
-        endpoint = json.loads((run / "launch.json").read_text())["endpoint"]
-        with session.open_session(session.make_config("client", [endpoint])) as zs:
+    with running_hold(run) as launched:
+        with session.open_session(session.make_config("client", [launched.endpoint])) as zs:
             bus = session.Bus(zs, "default")
             sub = bus.subscriber(keys.CTRL_SETPOINT, "puma")
             real = codec.decode(msg.SETPOINT, sub.recv().payload.to_bytes(),
@@ -236,16 +253,9 @@ def test_a_foreign_epoch_set_point_is_refused_and_a_reset_resumes(tmp_path: Path
         # an estop, then the reset: servo_comm owns the set-points again, RUNNING
         assert ctl(run, "estop", "pytest")["mode"] == "SAFE_HOLD"
         assert ctl(run, "reset")["mode"] in ("READY", "RUNNING")
-        wait_running(run, proc)
+        wait_running(run, launched.proc)
         time.sleep(0.5)
-        proc.send_signal(signal.SIGINT)  # Ctrl-C ends an interactive run normally
-        stdout, stderr = proc.communicate(timeout=TIMEOUT_S)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
-    assert proc.returncode == 0, stderr[-3000:]
-    holds = json.loads(stdout)["safe_holds"]
+    holds = launched.summary["safe_holds"]
     assert len(holds) == 1 and "estop" in holds[0], holds  # the estop's, none from the rogue
     statuses = [m for topic, _, m in reader.messages(run / "recording.mcap")
                 if topic.endswith("/ctrl/puma/status")]
