@@ -93,6 +93,7 @@ class Hardware:
         self._q_cmd = q0.copy()
         self._qd_cmd = np.zeros(15)
         self._tau = np.zeros(15)
+        self._commands = data[0].cmd  # the three controllers' ServoData rows, side by side
         self._faults = Faults(params.tick_s, params.sensors,
                               {name: int(idx[0]) for name, idx in JOINTS.items()})
         self._faulty = False  # any fault active (or a glitched encoder read to restore)
@@ -100,12 +101,19 @@ class Hardware:
         dh, parent, pre = plant.PUMA_CHAIN
         # tick_kernel's arguments but the sample's (all fixed arrays, updated in place)
         self._kernel_args = (
-            data[0].cmd, self._q_cmd, self._qd_cmd, pp.table, pp.arm, dh, parent, pre,
+            self._commands, self._q_cmd, self._qd_cmd, pp.table, pp.arm, dh, parent, pre,
             pp.link_mass, pp.link_com, bool(params.gravity_compensation),
             plant.no_spring(pp.n), self.state.x, self._tau, float(params.tick_s),
             int(params.substeps), *self.world.scene, self.sensors.bias, self.sensors.noise,
             float(sp.saturation_N), float(sp.palm_saturation_N))
         self._no_sample = (np.empty((3, 3)), np.empty(3), np.zeros(4, dtype=np.int64))
+
+    @property
+    def integrators(self) -> np.ndarray:
+        """The joint processors' integrators (N m, 15 joints; a view, read-only)."""
+        view = self._commands[INTEGRAL].view()
+        view.flags.writeable = False
+        return view
 
     def q_meas(self, controller: str) -> np.ndarray:
         """The controller's encoder positions (a new array: fancy indexing copies)."""
@@ -179,7 +187,7 @@ class Hardware:
             q_cmd, qd_cmd = c.tick(q_meas)
             self._q_cmd[joints] = q_cmd
             self._qd_cmd[joints] = qd_cmd
-        cmd = self._kernel_args[0]
+        cmd = self._commands
         plant.pd_torque(self.plant_params, s, self._q_cmd, self._qd_cmd,
                         p.gravity_compensation, out=self._tau, integral=cmd[INTEGRAL],
                         enable=cmd[INTEGRATE], dt=p.tick_s)

@@ -17,7 +17,6 @@ import pytest
 
 from handarm.kinematics import models
 from handarm.servo_emulator import plant
-from handarm.servo_emulator.controller import INTEGRAL
 from handarm.servo_emulator.emulator_params import EmulatorParams
 from handarm.servo_emulator.hardware import JOINTS, Hardware
 
@@ -102,7 +101,7 @@ def test_a_move_ends_within_the_hold_tolerance(j: int, direction: int) -> None:
 def test_safe_hold_clears_the_integrator_and_a_reset_is_bumpless(trip: str) -> None:
     hw = hardware()
     puma = hw.controllers["puma"]
-    integral = hw._kernel_args[0][INTEGRAL]
+    integral = hw.integrators
     goal = {name: c.hold_q.copy() for name, c in hw.controllers.items()}
     sender = Sender(hw)
     sender.run(MOVE_TICKS + 500, goal, (0, 0.1, MOVE_TICKS))
