@@ -119,15 +119,27 @@ CONTROLLER_COMMAND = Schema("ControllerCommand", 1, "An explicit command to one 
     Field("reason", "str", max_len=200),
 ))
 
-SENSOR_SAMPLE = Schema("SensorSample", 1,
-                       "Raw fingertip and palm force readings, each in its sensor's frame.", (
-    Field("tick", "int", lo=0, hi=2**62),
-    Field("sample", "int", doc="sample counter of the sensors", lo=0, hi=2**62),
+# Sensor samples go out in blocks of consecutive samples (the emulator's RowBlock), of at most
+# this many samples
+SENSOR_BLOCK_MAX = 8
+
+SENSOR_SAMPLE = Schema("SensorSample", 2,
+                       "Raw fingertip and palm force readings, each in its sensor's frame. One "
+                       "message holds the consecutive samples `sample` .. `sample + samples - "
+                       "1`, taken `period_ticks` servo ticks apart from tick `tick` on, each "
+                       "array one row per sample, oldest first.", (
+    Field("tick", "int", doc="the block's first sample's tick", lo=0, hi=2**62),
+    Field("period_ticks", "int", doc="servo ticks from one sample to the next", lo=1,
+          hi=1000),
+    Field("sample", "int", doc="the block's first sample's count (the sensors' counter)",
+          lo=0, hi=2**62),
+    Field("samples", "int", doc="samples in the block (rows of each array)", lo=1,
+          hi=SENSOR_BLOCK_MAX),
     Field("tips", "floats", "N", "fingertip forces, 3 per fingertip, fingers 1, 2, 3",
-          size=9, lo=-BIG, hi=BIG),
-    Field("palm", "floats", "N", "palm force", size=3, lo=-BIG, hi=BIG),
+          size=9, rows="samples", lo=-BIG, hi=BIG),
+    Field("palm", "floats", "N", "palm force", size=3, rows="samples", lo=-BIG, hi=BIG),
     Field("saturated", "ints", doc="per sensor (tip1, tip2, tip3, palm): 1 if saturated",
-          size=4, lo=0, hi=1),
+          size=4, rows="samples", lo=0, hi=1),
 ))
 
 # Ground truth goes out in blocks of consecutive ticks (the emulator's TruthBlock), of at most
@@ -150,7 +162,12 @@ TRUTH = Schema("GroundTruth", 2, "The emulator's true state, for tests and recor
 ))
 
 
-_TRUTH_ROWS = [(f.name, f.size) for f in TRUTH.fields if isinstance(f.size, int) and f.rows]
+def _row_fields(schema: Schema) -> list[tuple[str, int]]:
+    return [(f.name, f.size) for f in schema.fields if isinstance(f.size, int) and f.rows]
+
+
+_TRUTH_ROWS = _row_fields(TRUTH)
+_SENSOR_ROWS = _row_fields(SENSOR_SAMPLE)
 
 
 def truth_rows(m: Mapping[str, Any]) -> list[dict[str, Any]]:
@@ -159,6 +176,14 @@ def truth_rows(m: Mapping[str, Any]) -> list[dict[str, Any]]:
     return [{"tick": m["tick"] + i,
              **{name: m[name][i * size:(i + 1) * size] for name, size in _TRUTH_ROWS}}
             for i in range(m["ticks"])]
+
+
+def sensor_rows(m: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """A SensorSample block as one dict per sample (tick, sample, tips, palm, saturated),
+    oldest first: of a decoded message (numpy arrays) or of its JSON in a recording (lists)."""
+    return [{"tick": m["tick"] + i * m["period_ticks"], "sample": m["sample"] + i,
+             **{name: m[name][i * size:(i + 1) * size] for name, size in _SENSOR_ROWS}}
+            for i in range(m["samples"])]
 
 
 TICK = Schema("Tick", 1, "Lockstep clock: advance the hardware to this tick count.", (

@@ -272,10 +272,15 @@ PUBLISHING = """\
   DELETE sample to liveliness subscribers) arrives within milliseconds when the process dies,
   but a frozen process is only noticed when the link lease expires (seconds): also watch the
   age of the last state.
-- `sensors/raw` (SensorSample) at the sensor rate and `truth` (GroundTruth, for tests and
-  recordings only; the supervisor never reads it). The truth has a row for every tick, sent
-  in blocks with the states (once per set-point period, at most `TRUTH_BLOCK_MAX` = 8 ticks):
-  `tick` is the block's first tick, `ticks` its row count; the last block at shutdown.
+- `sensors/raw` (SensorSample): the samples taken at the sensor rate, a row each, sent in
+  blocks once per set-point period, the tick before the states (at most `SENSOR_BLOCK_MAX` = 8
+  samples): `tick` is the block's first sample's tick, `period_ticks` the ticks from one
+  sample to the next, `sample` the first sample's count, `samples` the row count. A reader
+  takes the rows oldest first, each as if it came alone.
+- `truth` (GroundTruth, for tests and recordings only; the supervisor never reads it): a row
+  for every tick, sent in blocks with the states (once per set-point period, at most
+  `TRUTH_BLOCK_MAX` = 8 ticks): `tick` is the block's first tick, `ticks` its row count. The
+  last blocks of both at shutdown.
 - Every process also holds a token on `proc/<role>/alive`.
 """
 
@@ -322,8 +327,8 @@ With `--clock lockstep` the emulator does not follow wall time: it advances exac
 given on `clock/tick` (Tick: an absolute tick count, so a duplicate or an old tick is harmless
 and does nothing), running every servo tick up to it and publishing the states of that
 tick, whatever the set-point period (a ControllerState per controller, with `tick` = the
-requested tick, and the sensor sample). Every period (set-point period, watchdog) then
-counts in ticks, not wall time. A lockstep client:
+requested tick, and the sensor samples taken since the last block). Every period (set-point
+period, watchdog) then counts in ticks, not wall time. A lockstep client:
 publish `Tick{tick: n}`, wait for the states of tick n from every controller, send its
 set-points, then publish `Tick{tick: n + 1}`. In lockstep the emulator publishes everything
 with congestion control BLOCK (nothing it sends is dropped: a client waiting for the states of

@@ -151,7 +151,7 @@ class LockstepClient:
     def _on_sensors(self, sample: Any) -> None:
         m = codec.decode(msg.SENSOR_SAMPLE, sample.payload.to_bytes())
         with self._cv:
-            self.sensors[m["tick"]] = m
+            self.sensors.update((row["tick"], row) for row in msg.sensor_rows(m))
             self._cv.notify_all()
 
     def _on_truth(self, sample: Any) -> None:

@@ -5,9 +5,11 @@ read:   drain commands and set-points (untrusted bytes: decoded and validated, r
         queues it for the next tick), and in lockstep wait for the clock's tick;
 update: `Hardware.tick` (controllers, PD laws, plant, world, sensors);
 write:  each controller's state (once per set-point period, and at once when its mode
-        changes), status (10 Hz and on change), the sensor sample (at the sensor rate), the
-        ground truth (every tick, sent in blocks with the states: `TruthBlock`), the
-        heartbeat (heartbeat_hz); a frozen controller (an injected fault) publishes nothing.
+        changes), status (10 Hz and on change), the sensor samples (taken at the sensor
+        rate, sent in blocks the tick before the states: force_acq filters them and its
+        forces are there when the kinematics cycle of the states starts), the ground truth
+        (every tick, sent in blocks with the states), the heartbeat (heartbeat_hz); a frozen
+        controller (an injected fault) publishes nothing. Blocks: `blocks.RowBlock`.
 
 A controller exchanges one state and one set-point with the host per set-point period
 (`setpoint_period_s`; 28 ms is the LSI-11 period of the Unimation controllers); its joint
@@ -51,6 +53,7 @@ from handarm.runtime import realtime
 from handarm.runtime.signals import StopFlag
 from handarm.runtime.ticker import run_ticks
 
+from .blocks import RowBlock
 from .controller import STANDSTILL_WINDOW
 from .hardware import JOINTS, Hardware, TickResult
 
@@ -74,43 +77,6 @@ class _Ports:
     tick: Any = None
     enc_sensors: Encoder | None = None
     enc_truth: Encoder | None = None
-
-
-class TruthBlock:
-    """The ground truth of consecutive ticks, one row per tick, sent as one GroundTruth.
-
-    Each message costs the emulator, the router and the recorder a wake-up of their threads,
-    so the rows go out every `ticks` ticks (the states' period: in the same wake-up), at a
-    lockstep client's tick and at shutdown.
-    """
-
-    def __init__(self, ticks: int) -> None:
-        if not 1 <= ticks <= msg.TRUTH_BLOCK_MAX:
-            raise ValueError(f"truth block of {ticks} ticks: must be 1-{msg.TRUTH_BLOCK_MAX}")
-        self.ticks = ticks
-        n = msg.SYSTEM_JOINTS
-        self.q, self.qdot = np.zeros((ticks, n)), np.zeros((ticks, n))
-        self.tips, self.palm = np.zeros((ticks, 9)), np.zeros((ticks, 3))
-        self.first = 0  # the first row's tick
-        self.rows = 0
-
-    def add(self, tick: int, q: np.ndarray, qdot: np.ndarray, tips: np.ndarray,
-            palm: np.ndarray) -> bool:
-        """One tick's row; True when the block is full (send it: `take`)."""
-        i = self.rows
-        if i == 0:
-            self.first = tick
-        self.q[i], self.qdot[i], self.tips[i], self.palm[i] = q, qdot, tips.ravel(), palm
-        self.rows = i + 1
-        return self.rows == self.ticks
-
-    def take(self) -> dict[str, Any]:
-        """The GroundTruth fields of the rows held (at least one), and an empty block. The
-        arrays are views of the block's buffers: encode them before the next `add`."""
-        n, self.rows = self.rows, 0
-        return {"tick": self.first, "ticks": n, "q": self.q[:n].ravel(),
-                "qdot": self.qdot[:n].ravel(), "tips": self.tips[:n].ravel(),
-                "palm": self.palm[:n].ravel()}
 
 
 def warm_up(cfg: Config) -> None:
@@ -157,7 +123,13 @@ class Emulator:
         # once when a controller's mode changes
         self.state_every = {c: ctrl.config.period_ticks for c, ctrl in self.hw.controllers.items()}
         self.sent_mode = dict.fromkeys(JOINTS, "")
-        self.truth = TruthBlock(min(min(self.state_every.values()), msg.TRUTH_BLOCK_MAX))
+        period = min(self.state_every.values())
+        self.truth = RowBlock(msg.TRUTH, min(period, msg.TRUTH_BLOCK_MAX))
+        self.sensor_every = self.hw.sensors.every
+        self.sensor_block = RowBlock(msg.SENSOR_SAMPLE, max(1, min(
+            period // self.sensor_every, msg.SENSOR_BLOCK_MAX)))
+        self.block_period = period
+        self.last_sample = 0  # the sensors' count of the newest sample
         self.bus = session.Bus(zsession, cfg.bus.deployment)
         self.ports = self._declare()
         self.heartbeat = Heartbeat(self.bus, ROLE, cfg.bus.heartbeat_hz)
@@ -273,13 +245,25 @@ class Emulator:
                     "setpoint_rx_ns": ctrl.last_rx_ns}, origin_ns=now))
             if ctrl.take_changed() or hw.tick_count % self.status_every == 0:
                 self._status(c)
-        if r.reading is not None:
-            b.sensors.put(b.enc_sensors.encode({
-                "tick": hw.tick_count, "sample": r.reading.sample,
-                "tips": r.reading.tips.ravel(), "palm": r.reading.palm,
-                "saturated": r.reading.saturated}, origin_ns=now))
+        reading = r.reading
+        if reading is not None:
+            self.last_sample = reading.sample
+            full = self.sensor_block.add(hw.tick_count, reading.tips, reading.palm,
+                                         reading.saturated)
+            if full or (hw.tick_count + 1) % self.block_period == 0:
+                self.send_sensors(now)
+        if report:
+            self.send_sensors(now)
         if self.truth.add(hw.tick_count, hw.state.q, hw.state.qd, r.tips, r.palm) or report:
             self.send_truth(now)
+
+    def send_sensors(self, origin_ns: int | None = None) -> None:
+        """The sensor samples held, if any (origin_ns: the last sample's time)."""
+        if self.sensor_block.rows:
+            fields = self.sensor_block.take()
+            fields["sample"] = self.last_sample - fields["samples"] + 1
+            fields["period_ticks"] = self.sensor_every
+            self.ports.sensors.put(self.ports.enc_sensors.encode(fields, origin_ns=origin_ns))
 
     def send_truth(self, origin_ns: int | None = None) -> None:
         """The truth rows held, if any (origin_ns: the last row's time)."""
@@ -378,7 +362,8 @@ def run(cfg: Config, zconfig: zenoh.Config, lockstep: bool, stop: StopFlag,
                 emulator.run(stop)
             finally:
                 try:
-                    emulator.send_truth()  # the last ticks' rows
+                    emulator.send_sensors()  # the last ticks' rows
+                    emulator.send_truth()
                 finally:
                     emulator.faults.close()
                 log.info("stopping after %d ticks (%d overruns)", emulator.hw.tick_count,

@@ -1,10 +1,15 @@
 """Board 2, force acquisition: fingertip and palm sensors -> filtered base-frame forces.
 
-One loop, driven by the sensor samples: read the raw SensorSample (and the newest system
-state, for the sensor frames, and any `tare` command); update with `ForceFilter.update`
-(pure); write the FilteredForces at the kinematics rate (the first sample at or after the
-tick before each cycle's: there when the cycle, which takes the newest, starts), and at once
-when the faults change.
+One loop, driven by the sensor samples: read the raw SensorSample, a block of the samples of
+one set-point period (and the newest system state, for the sensor frames, and any `tare`
+command); update with `ForceFilter.update` (pure), sample by sample; write the FilteredForces
+at the kinematics rate (the first sample at or after the tick before each cycle's: the last
+of the block the emulator sends that tick, there when the cycle, which takes the newest,
+starts), and at once when the faults change.
+
+The block costs the reflex and the fault alarms at most a set-point period less one tick of
+delay (3 ticks at 250 Hz: the reflex's bound is 2 kinematics cycles, 8 ticks); at a 1 kHz
+kinematics rate a block is one sample.
 
 Per sensor (tip1, tip2, tip3, palm): subtract the bias (measured by a tare: the mean of the
 next `tare_samples` readings, in the sensor frame), low-pass (first order, `cutoff_hz`, in
@@ -13,7 +18,7 @@ the sensor frame), rotate into the base frame with the sensor's frame from the s
 frame: what the emulator's sensors report in), detect contact (|F| above `contact_N`, left
 below half of it) and faults: saturated (the sensor's flag), frozen (`frozen_samples`
 bit-identical readings in a row: a live sensor always flickers by its noise), non-finite (a
-sample the decoder refused as not finite: every sensor of that sample).
+block the decoder refused as not finite: every sensor of that block).
 
 Alarms, reported on sys/fault/force_acq (servo_comm holds the system at once): the force
 reflex (a tared, unfiltered |F| above `reflex_N`: the low-pass would delay it by a few
@@ -220,17 +225,21 @@ class ForceAcqBoard:
                 self._publish_non_finite()
                 self._report("sensor sample not finite (NaN/Inf)")
             return
-        self.last_tick = m["tick"]
-        self.raw[:3] = m["tips"].reshape(3, 3)
-        self.raw[3] = m["palm"]
-        forces, contact, faults = self.filter.update(self.raw, m["saturated"], self.R)
-        if self.gate.due(self.last_tick) or not np.array_equal(faults, self.sent_faults):
-            self.gate.take(self.last_tick)
-            self._publish(forces, contact, faults, m["origin_ns"])
-        if self.filter.alarm:
-            self._report(self.filter.alarm)
-        else:
-            self.alarmed = False
+        n, every = m["samples"], m["period_ticks"]
+        tips, palm = m["tips"].reshape(n, 3, 3), m["palm"].reshape(n, 3)
+        saturated = m["saturated"].reshape(n, 4)
+        for i in range(n):  # the block's samples, oldest first, each as if it came alone
+            self.last_tick = m["tick"] + i * every
+            self.raw[:3] = tips[i]
+            self.raw[3] = palm[i]
+            forces, contact, faults = self.filter.update(self.raw, saturated[i], self.R)
+            if self.gate.due(self.last_tick) or not np.array_equal(faults, self.sent_faults):
+                self.gate.take(self.last_tick)
+                self._publish(forces, contact, faults, m["origin_ns"])
+            if self.filter.alarm:
+                self._report(self.filter.alarm)
+            else:
+                self.alarmed = False
 
     def _skip_start_up(self, sample: zenoh.Sample) -> zenoh.Sample:
         """The newest of the samples queued before the loop first ran (its start-up, a

@@ -111,8 +111,8 @@ def read_windows(path: Path, marks: list[Mark]) -> list[Window]:
         elif kind == "truth":  # a block of ticks: a row each
             w.truth.extend({"epoch": m["epoch"], "tick": r["tick"], "q": r["q"]}
                            for r in msg.truth_rows(m))
-        elif kind == "sensors/raw":
-            w.sensors.append(m)
+        elif kind == "sensors/raw":  # a block of samples: a row each, at the block's time
+            w.sensors.extend({"t_ns": m["t_ns"], **r} for r in msg.sensor_rows(m))
     return windows
 
 

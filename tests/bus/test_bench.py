@@ -92,8 +92,9 @@ def test_bench_cpu_json(tmp_path: Path) -> None:
     assert r["ratio"] == pytest.approx(r["total_cpu_percent"] / r["floor_cpu_percent"],
                                        abs=0.01)
     k = r["keys"]
+    # the 1 kHz sensor samples in a block per set-point period, as the states
     assert k["sensors/raw"]["msgs_per_s"] == pytest.approx(
-        4 * k["ctrl/puma/state"]["msgs_per_s"], rel=0.1)
+        k["ctrl/puma/state"]["msgs_per_s"], rel=0.1)
     assert k["truth"]["bytes_per_s"] > k["ctrl/puma/state"]["bytes_per_s"] > 0
     traffic = json.loads((out / "floor" / "traffic.json").read_text())
     assert set(traffic) == set(k)

@@ -91,7 +91,8 @@ def state_fields(controller: str, i: int) -> dict[str, Any]:
 
 
 def sensor_fields(i: int) -> dict[str, Any]:
-    return {"tick": i, "sample": i, "tips": np.linspace(-1.0, 1.0, 9) * i, "palm": [0.0, 0.5, i],
+    return {"tick": i, "period_ticks": 1, "sample": i, "samples": 1,
+            "tips": np.linspace(-1.0, 1.0, 9) * i, "palm": [0.0, 0.5, i],
             "saturated": [0, 0, 0, 1]}
 
 

@@ -52,7 +52,8 @@ def sample(schema: Schema, controller: str = "puma") -> dict[str, Any]:
     if schema is m.CONTROLLER_COMMAND:
         return dict(controller=controller, command="reset", reason="operator: resume")
     if schema is m.SENSOR_SAMPLE:
-        return dict(tick=5000, sample=4999, tips=np.array([0.1, -0.2, 2.5] * 3),
+        return dict(tick=5000, period_ticks=1, sample=4999, samples=1,
+                    tips=np.array([0.1, -0.2, 2.5] * 3),
                     palm=[0.0, 0.0, -1.25], saturated=np.array([0, 0, 1, 0]))
     if schema is m.TRUTH:
         return dict(tick=5000, ticks=2, q=(q_puma() + q_hand(9)) * 2, qdot=[0.0] * 30,
