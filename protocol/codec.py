@@ -31,26 +31,10 @@ import numpy as np
 from . import structs
 from .messages import CONTROLLER_JOINTS
 from .schema import HEADER, Field, Schema
+from .schema import REASONS as REASONS  # every reason a ProtocolError can carry
 from .structs import CHECKSUM_BYTES, map_len
 
-# Every reason code a ProtocolError can carry.
-REASONS = (
-    "not_bytes",        # the payload is not bytes-like
-    "too_large",        # more than schema.max_bytes: refused before unpacking
-    "not_msgpack",      # not exactly one well-formed msgpack object
-    "ext_type",         # a msgpack ext type (including the timestamp ext, -1)
-    "not_a_map",        # the top level is not a map
-    "duplicate_field",  # the map holds one key twice
-    "missing_field",
-    "unknown_field",
-    "wrong_type",       # exact types: bool is not int, float is not int
-    "wrong_size",       # array length
-    "not_finite",       # NaN or +-Inf
-    "out_of_range",
-    "bad_choice",       # a string outside the field's choices, or too long
-    "bad_version",      # header v differs from the schema's version
-    "bad_checksum",     # the CRC-32 trailer does not match: corrupted
-)
+
 def seal(body: bytes) -> bytes:
     """A msgpack map's bytes with their CRC-32 trailer: a message as it goes on the wire."""
     return body + zlib.crc32(body).to_bytes(CHECKSUM_BYTES, "big")
@@ -525,6 +509,7 @@ class DecodeStats:
         self.accepted = 0
         self.rejected: Counter[str] = Counter()
         self.last_error: ProtocolError | None = None
+        self.last_detail = ""  # the newest refusal, decoding or not
 
     def decode(self, schema: Schema, payload: Any, joints: int | None = None
                ) -> dict[str, Any] | None:
@@ -540,6 +525,12 @@ class DecodeStats:
     def record(self, error: ProtocolError) -> None:
         self.rejected[error.reason] += 1
         self.last_error = error
+        self.last_detail = str(error)
+
+    def refuse(self, reason: str, detail: str) -> None:
+        """A decoded message refused all the same (e.g. `stale`: messages.REJECT_REASONS)."""
+        self.rejected[reason] += 1
+        self.last_detail = detail
 
     @property
     def total_rejected(self) -> int:

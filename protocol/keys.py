@@ -135,6 +135,10 @@ STREAMS: tuple[Stream, ...] = (
                                                                     "monitor"),
            "heartbeat_hz (20 Hz)", REALTIME_FIFO, "scheduled and alive: a liveliness token "
            "outlives a stopped process by zenoh's lease (10 s), a heartbeat does not"),
+    Stream("proc/{role}/inputs", msg.INPUT_STATUS, HARDWARE_ROLES, ("recorder", "monitor",
+                                                                    "operator"),
+           "1 Hz, and within 0.1 s of a refusal", HARDWARE_STATUS,
+           "what the process refused on its inputs, per reason (never waits for a reader)"),
     Stream("sys/fault/{role}", msg.FAULT_REPORT, ("force_acq", "kinematics"),
            ("servo_comm", "recorder", "monitor", "operator"), "on event", REALTIME_RELIABLE,
            "a fault detected in an input (force reflex, stale or frozen forces): safe hold"),
@@ -173,6 +177,7 @@ OPS_COMMAND = stream("ops/command")
 OPS_REPLY = stream("ops/reply/{role}")
 PROC_ALIVE = stream("proc/{role}/alive")
 PROC_HEARTBEAT = stream("proc/{role}/heartbeat")
+PROC_INPUTS = stream("proc/{role}/inputs")
 SYS_FAULT = stream("sys/fault/{role}")
 FAULT = stream("fault/{role}")
 FAULT_REPLY = stream("fault/reply/{role}")

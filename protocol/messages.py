@@ -10,7 +10,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from .schema import Field, Schema
+from .schema import REASONS, Field, Schema
 
 # The one joint map of the system. Each controller's joints, in its order (the order of every
 # per-controller array); the system's 15-joint order is the controllers' in turn: the Puma's
@@ -248,7 +248,7 @@ SOLVER_DIAGNOSTICS = Schema("SolverDiagnostics", 1, "The solver's diagnostics, e
     Field("cycles", "int", doc="loop cycles so far", lo=0, hi=2**63 - 1),
 ))
 
-SYSTEM_STATUS = Schema("SystemStatus", 1, "servo_comm's view of the whole system.", (
+SYSTEM_STATUS = Schema("SystemStatus", 2, "servo_comm's view of the whole system.", (
     Field("mode", "str", choices=SYSTEM_MODES),
     Field("fault", "str", doc="why the system is in SAFE_HOLD ('' otherwise)", max_len=200),
     Field("modes", "str", doc="controller modes, comma separated in CONTROLLERS order",
@@ -257,11 +257,18 @@ SYSTEM_STATUS = Schema("SystemStatus", 1, "servo_comm's view of the whole system
           hi=2**63 - 1),
     Field("rejected", "int", doc="set-points refused by the last line of defence", lo=0,
           hi=2**63 - 1),
+    Field("reset_nonce", "int", doc="in SAFE_HOLD, the nonce a reset must carry: drawn afresh "
+          "at every safe hold and after every reset taken, so that no recorded reset leaves a "
+          "later hold (0 outside SAFE_HOLD)", lo=0, hi=2**63 - 1),
 ))
 
-OPERATOR_COMMAND = Schema("OperatorCommand", 1, "`handarm ctl` commands.", (
+OPERATOR_COMMAND = Schema("OperatorCommand", 2, "`handarm ctl` commands. Each board takes "
+                          "a sender's commands in (epoch, seq) order: an older or replayed "
+                          "one is refused, with an OperatorReply.", (
     Field("command", "str", choices=OPERATOR_COMMANDS),
     Field("argument", "str", doc="task text (TOML) or behaviour name", max_len=8192),
+    Field("nonce", "int", doc="reset: the `reset_nonce` of the newest SystemStatus (a reset "
+          "with another is refused); 0 for the other commands", lo=0, hi=2**63 - 1),
 ), max_bytes=16384)
 
 OPERATOR_REPLY = Schema("OperatorReply", 1, "A board's answer to one OperatorCommand.", (
@@ -270,6 +277,19 @@ OPERATOR_REPLY = Schema("OperatorReply", 1, "A board's answer to one OperatorCom
     Field("command", "str", choices=OPERATOR_COMMANDS),
     Field("accepted", "bool"),
     Field("detail", "str", doc="what was done, or why it was refused", max_len=200),
+))
+
+# What a receiver refuses, per reason: every decoding reason, and `stale` (a message older than
+# the newest taken from its sender: replayed, reordered, or of an older epoch)
+REJECT_REASONS = (*REASONS, "stale")
+
+INPUT_STATUS = Schema("InputStatus", 1, "What a process refused on its inputs (the messages "
+                      "it never used), per reason, since it started.", (
+    Field("accepted", "int", doc="messages taken on every input", lo=0, hi=2**63 - 1),
+    Field("rejected", "ints", doc="messages refused, one count per reason in REJECT_REASONS "
+          "order (SPEC.md, \"Rejects\")", size=len(REJECT_REASONS), lo=0, hi=2**63 - 1),
+    Field("last_reject", "str", doc="the newest refusal: input, reason, detail ('' if none)",
+          max_len=200),
 ))
 
 HEARTBEAT = Schema("Heartbeat", 1, "A process is alive and scheduled: its consumers time it "
@@ -297,4 +317,5 @@ FAULT_REPLY = Schema("FaultReply", 1, "A process's answer to one FaultCommand.",
 
 ALL = (CONTROLLER_STATE, SETPOINT, CONTROLLER_STATUS, CONTROLLER_COMMAND, SENSOR_SAMPLE, TRUTH,
        TICK, SYSTEM_STATE, FILTERED_FORCES, JOINT_SETPOINT, SOLVER_DIAGNOSTICS, SYSTEM_STATUS,
-       OPERATOR_COMMAND, OPERATOR_REPLY, HEARTBEAT, FAULT_REPORT, FAULT_COMMAND, FAULT_REPLY)
+       OPERATOR_COMMAND, OPERATOR_REPLY, INPUT_STATUS, HEARTBEAT, FAULT_REPORT, FAULT_COMMAND,
+       FAULT_REPLY)

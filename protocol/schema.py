@@ -12,6 +12,25 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+# Every reason code a ProtocolError can carry.
+REASONS = (
+    "not_bytes",        # the payload is not bytes-like
+    "too_large",        # more than schema.max_bytes: refused before unpacking
+    "not_msgpack",      # not exactly one well-formed msgpack object
+    "ext_type",         # a msgpack ext type (including the timestamp ext, -1)
+    "not_a_map",        # the top level is not a map
+    "duplicate_field",  # the map holds one key twice
+    "missing_field",
+    "unknown_field",
+    "wrong_type",       # exact types: bool is not int, float is not int
+    "wrong_size",       # array length
+    "not_finite",       # NaN or +-Inf
+    "out_of_range",
+    "bad_choice",       # a string outside the field's choices, or too long
+    "bad_version",      # header v differs from the schema's version
+    "bad_checksum",     # the CRC-32 trailer does not match: corrupted
+)
+
 KINDS = ("int", "float", "str", "bool", "floats", "ints")
 FLOAT_MAX = 1.7976931348623157e308  # largest finite float: NaN and +-Inf fail `lo <= x <= hi`
 I64_LO, I64_HI = -(2**63), 2**63 - 1  # every integer on the wire is an int64

@@ -11,6 +11,7 @@ text constants: edit them here, then regenerate.
 from __future__ import annotations
 
 import sys
+import textwrap
 
 from . import keys
 from . import messages as msg
@@ -130,8 +131,24 @@ Every payload is untrusted. A receiver (the reference is `handarm.protocol.codec
    Decoding never raises anything but the one protocol error, whatever the bytes.
 7. Counts rejects per reason (and reports them: status counters, logs, rate limited) instead of
    failing silently; then applies the sequence rule of "Encoding" (stale messages are dropped,
-   gaps counted).
+   gaps counted). The project's processes report theirs on `proc/<role>/inputs` ("Rejects").
 """
+
+
+def _rejects() -> list[str]:
+    out = ["## Rejects", "", textwrap.fill(
+           "Each of the emulator and the three boards publishes an InputStatus on "
+           "`proc/<role>/inputs`: once a second, and within 0.1 s of a refusal (at most ten a "
+           "second, however many messages it refuses), with `accepted` (every message it took), "
+           "`rejected` (one count per reason, in the order below, since it started) and "
+           "`last_reject` (the newest refusal: the input, the reason, the detail). It also logs "
+           "a warning at most once a second naming what it refused since the last one. A "
+           "controller's set-point refusals are in its ControllerStatus too (`rejected_*`).",
+           100), ""]
+    out += [f"{i}. `{r}`" for i, r in enumerate(msg.REJECT_REASONS)]
+    return [*out, "", textwrap.fill(
+            "`stale`: a message older than the newest one taken from its sender (the rule of "
+            "\"Encoding\"): replayed, reordered, or of an older epoch.", 100), ""]
 
 QOS = """\
 ## Quality of service
@@ -235,6 +252,27 @@ position command. Its mode is one of:
   already in `SAFE_HOLD` stays there and keeps the fault that latched it first).
 - Faults (`fault` in the status): `none` outside `SAFE_HOLD`; `watchdog`; `estop`; `command`
   (reserved for a SAFE_HOLD caused by a command; not produced by this version).
+"""
+
+OPERATOR = """\
+## Operator commands
+
+`ops/command` carries OperatorCommands from the `operator` login (`handarm ctl`). Three boards
+read it, and the one that handles a command answers it on `ops/reply/<role>` (OperatorReply,
+`to` = the command's sender, `command_seq` = its seq): servo_comm `estop` and `reset`,
+kinematics `task` and `behaviour`, force_acq `tare`. Every command gets one reply, a refused
+one included (`accepted: false`, `detail` says why).
+
+- Order: every board takes a sender's commands in (epoch, seq) order, the rule of "Encoding":
+  a command not after the newest one taken from its sender (the exact bytes of an earlier one,
+  one of an older epoch, one overtaken) is refused (`refused: seq ... replayed or reordered`)
+  and counted (`stale`, "Rejects"). Each `handarm ctl` call is a new sender epoch.
+- A reset carries a nonce the system issued: in SAFE_HOLD, SystemStatus's `reset_nonce`, drawn
+  afresh (63 random bits) at every safe hold and after every reset taken. servo_comm refuses a
+  reset whose `nonce` is not the current one (`refused: nonce ...`): a reset recorded in an
+  earlier hold, or replayed after servo_comm restarted, never leaves a hold. A client reads
+  `reset_nonce` from the newest SystemStatus, sends the reset with it, and reads the status
+  again if it was refused. The other commands carry `nonce: 0`.
 """
 
 RESET = """\
@@ -539,7 +577,9 @@ def render() -> str:
     parts: list[str] = [TITLE, BUS, ENCODING, DECODING, QOS]
     parts.append("\n".join(_streams()))
     parts.append("\n".join(_controllers()))
-    parts += [STATE_MACHINE, RESET, PUBLISHING, FAULTS, LOCKSTEP, CLIENT]
+    parts += [STATE_MACHINE, RESET, PUBLISHING, FAULTS, OPERATOR]
+    parts.append("\n".join(_rejects()))
+    parts += [LOCKSTEP, CLIENT]
     parts.append("\n".join(_messages()))
     text = "\n".join(p.rstrip("\n") + "\n" for p in parts)
     return text.rstrip("\n") + "\n"

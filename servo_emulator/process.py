@@ -49,6 +49,7 @@ from handarm.protocol.codec import DecodeStats, Encoder
 from handarm.protocol.fault_port import FaultPort
 from handarm.protocol.fault_spec import FaultSpec
 from handarm.protocol.heartbeat import Heartbeat
+from handarm.protocol.input_status import InputReport
 from handarm.runtime import realtime
 from handarm.runtime.signals import StopFlag
 from handarm.runtime.ticker import run_ticks
@@ -133,6 +134,9 @@ class Emulator:
         self.bus = session.Bus(zsession, cfg.bus.deployment)
         self.ports = self._declare()
         self.heartbeat = Heartbeat(self.bus, ROLE, cfg.bus.heartbeat_hz)
+        self.refusals = InputReport(self.bus, ROLE, {
+            **{f"ctrl/{c}/command": s for c, s in self.stats.items()},
+            **{f"ctrl/{c}/setpoint": s for c, s in self.setpoint_stats.items()}}, log)
         self.interposer = interposer.installed()
         self.faults = FaultPort(self.bus, ROLE, self.interposer is not None,
                                 self._apply_fault, log)
@@ -180,6 +184,7 @@ class Emulator:
     def _read(self) -> None:
         if self.hw.tick_count % FAULT_POLL_TICKS == 0:
             self.faults.poll()
+            self.refusals.poll(time.monotonic())
         for c in msg.CONTROLLERS:
             stats = self.stats[c]
             while (sample := self.ports.command[c].try_recv()) is not None:

@@ -27,10 +27,11 @@ import zenoh
 from handarm.config import Config
 from handarm.protocol import interposer, keys, session
 from handarm.protocol import messages as msg
-from handarm.protocol.codec import Encoder
+from handarm.protocol.codec import DecodeStats, Encoder, SeqTracker
 from handarm.protocol.fault_port import FaultPort
 from handarm.protocol.fault_spec import FaultSpec
 from handarm.protocol.heartbeat import Heartbeat
+from handarm.protocol.input_status import InputReport
 from handarm.runtime import realtime
 from handarm.runtime.signals import StopFlag
 
@@ -82,9 +83,48 @@ class Replies:
             "accepted": accepted, "detail": detail[:200]}))
 
 
+class OperatorCommands:
+    """The operator commands (ops/command) a board handles, in order: decoded (rejects counted
+    in `stats`), and each sender's taken in (epoch, seq) order (SPEC.md, "Encoding"). A command
+    older than the newest one taken from its sender (a replay, a reordering, an older epoch) is
+    never used: the board that handles it refuses it with an OperatorReply and counts it
+    (`stale`, in `stats`). The other boards' commands pass through the order check too,
+    so each board's view of a sender's sequence is the whole of it."""
+
+    def __init__(self, bus: session.Bus, role: str, inputs: Inputs, handles: tuple[str, ...],
+                 stats: DecodeStats) -> None:
+        self.sub = inputs.subscribe(bus, keys.OPS_COMMAND)
+        self.replies = Replies(bus, role)
+        self.handles = handles
+        self.stats = stats
+        self.order = SeqTracker()
+
+    def take(self) -> list[dict[str, Any]]:
+        """The commands for this board that came since the last call, oldest first."""
+        taken = []
+        while (sample := self.sub.try_recv()) is not None:
+            m = self.stats.decode(msg.OPERATOR_COMMAND, sample.payload.to_bytes())
+            if m is None:
+                continue
+            last = self.order.last(m["sender"])
+            if self.order.check(m) == "stale":
+                if m["command"] in self.handles:
+                    assert last is not None
+                    why = f"refused: seq {m['seq']} of epoch {m['epoch']} is not after the " \
+                          f"last taken from {m['sender']} (seq {last[1]} of epoch " \
+                          f"{last[0]}): replayed or reordered"
+                    self.stats.refuse("stale", f"{m['command']} {why}")
+                    self.replies.send(m, False, why)
+                continue
+            if m["command"] in self.handles:
+                taken.append(m)
+        return taken
+
+
 class Board(Protocol):
     role: str
     inputs: Inputs
+    stats: dict[str, DecodeStats]  # per input: what it took and refused (proc/<role>/inputs)
 
     def cycles(self) -> Sequence[Cycle]:
         """The loops of the board; each call runs one cycle (it may block in recv)."""
@@ -115,8 +155,9 @@ def serve(role: str, zconfig: zenoh.Config, build: Callable[[session.Bus], Board
           cfg: Config, stop: StopFlag, log: logging.Logger) -> int:
     """Run a board until a signal or a failure; 0 on a clean stop, 1 if a loop failed.
 
-    The main thread, between signals, beats the heartbeat and takes fault commands (with
-    fault injection enabled, the interposer is installed before any publisher exists)."""
+    The main thread, between signals, beats the heartbeat, reports the inputs' refusals and takes
+    fault commands (with fault injection enabled, the interposer is installed before any
+    publisher exists)."""
     failures: list[str] = []
     faulty = interposer.install(role) if cfg.faults.enabled else None
     try:
@@ -133,6 +174,7 @@ def _serve(role: str, zconfig: zenoh.Config, build: Callable[[session.Bus], Boar
         bus = session.Bus(zs, cfg.bus.deployment)
         board = build(bus)
         heartbeat = Heartbeat(bus, role, cfg.bus.heartbeat_hz)
+        refusals = InputReport(bus, role, board.stats, log)
         port = FaultPort(bus, role, faulty is not None,
                          faulty.apply if faulty is not None else _never, log)
         # start-up objects (modules, numba's dispatchers, the warm-up's garbage) never again
@@ -150,7 +192,9 @@ def _serve(role: str, zconfig: zenoh.Config, build: Callable[[session.Bus], Boar
                  ", fault injection enabled" if faulty is not None else "")
         try:
             while not stop.wait(MAIN_PERIOD_S):
-                heartbeat.beat(time.monotonic())
+                now = time.monotonic()
+                heartbeat.beat(now)
+                refusals.poll(now)
                 port.poll()
             for t in threads:
                 t.join(JOIN_S)

@@ -191,13 +191,12 @@ class ForceAcqBoard:
         self.stats = {name: DecodeStats() for name in ("sensors", "state", "ops")}
         self.sub_raw = self.inputs.subscribe(bus, keys.SENSORS_RAW)
         self.sub_state = self.inputs.subscribe(bus, keys.SYS_STATE)
-        self.sub_ops = self.inputs.subscribe(bus, keys.OPS_COMMAND)
+        self.ops = board.OperatorCommands(bus, ROLE, self.inputs, ("tare",), self.stats["ops"])
         self.pub = bus.publisher(keys.SYS_FORCES)
         self.pub_fault = bus.publisher(keys.SYS_FAULT, role=ROLE)
         self.enc_fault = Encoder(msg.FAULT_REPORT, ROLE)
         self.alarmed = False  # an episode reported; reset by a clean sample
         self.enc = Encoder(msg.FILTERED_FORCES, ROLE)
-        self.replies = board.Replies(bus, ROLE)
         self.last_tick = 0
         # due a tick before each kinematics cycle's: there when the cycle's state comes
         every = decimation(cfg.supervisor.kinematics.rate_hz, cfg.emulator.tick_s)
@@ -283,13 +282,10 @@ class ForceAcqBoard:
             sensor_frames(self.model, self.data, s["q"], self.R)
 
     def _read_ops(self) -> None:
-        while (sample := self.sub_ops.try_recv()) is not None:
-            m = self.stats["ops"].decode(msg.OPERATOR_COMMAND, sample.payload.to_bytes())
-            if m is not None and m["command"] == "tare":
-                self.filter.tare()
-                self.log.info("tare over the next %d samples",
-                              self.filter.params.tare_samples)
-                self.replies.send(m, True, f"tare over the next "
+        for m in self.ops.take():  # tare
+            self.filter.tare()
+            self.log.info("tare over the next %d samples", self.filter.params.tare_samples)
+            self.ops.replies.send(m, True, f"tare over the next "
                                   f"{self.filter.params.tare_samples} samples")
 
 

@@ -227,7 +227,8 @@ class KinematicsBoard:
         self.mode = "STARTING"
         self.sub_state = self.inputs.subscribe(bus, keys.SYS_STATE)
         self.sub_forces = self.inputs.subscribe(bus, keys.SYS_FORCES)
-        self.sub_ops = self.inputs.subscribe(bus, keys.OPS_COMMAND)
+        self.ops = board.OperatorCommands(bus, ROLE, self.inputs, ("task", "behaviour"),
+                                          self.stats["ops"])
         self.pub_setpoint = bus.publisher(keys.SYS_SETPOINT)
         self.pub_diag = bus.publisher(keys.SYS_DIAG)
         self.pub_fault = bus.publisher(keys.SYS_FAULT, role=ROLE)
@@ -235,7 +236,6 @@ class KinematicsBoard:
         self.enc_setpoint = Encoder(msg.JOINT_SETPOINT, ROLE)
         self.enc_diag = Encoder(msg.SOLVER_DIAGNOSTICS, ROLE)
         self._zero = np.zeros(msg.SYSTEM_JOINTS)
-        self.replies = board.Replies(bus, ROLE)
 
     def cycles(self) -> list[board.Cycle]:
         return [self.cycle]
@@ -323,12 +323,7 @@ class KinematicsBoard:
             self.log.error("%s", fault)
 
     def _drain_ops(self) -> None:
-        while (sample := self.sub_ops.try_recv()) is not None:
-            m = self.stats["ops"].decode(msg.OPERATOR_COMMAND, sample.payload.to_bytes())
-            if m is None:
-                continue
-            if m["command"] not in ("task", "behaviour"):
-                continue
+        for m in self.ops.take():
             try:
                 if m["command"] == "task":
                     task = parse(m["argument"])
@@ -339,10 +334,10 @@ class KinematicsBoard:
                     detail = f"behaviour {m['argument']}"
             except (TaskError, ValueError) as e:
                 self.log.error("operator %s refused: %s", m["command"], e)
-                self.replies.send(m, False, str(e))
+                self.ops.replies.send(m, False, str(e))
                 continue
             self.log.info("%s", detail)
-            self.replies.send(m, True, detail)
+            self.ops.replies.send(m, True, detail)
 
     # ---------------------------------------------------------------- write
 

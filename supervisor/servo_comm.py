@@ -26,8 +26,10 @@ controller (retrying until it is at standstill) and the system is READY when all
 from __future__ import annotations
 
 import logging
+import secrets
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -52,6 +54,11 @@ SLICES = msg.CONTROLLER_SLICES
 
 
 # ------------------------------------------------------------------------------------ pure parts
+
+
+def fresh_nonce() -> int:
+    """A reset nonce no one can guess or have recorded: 63 random bits, never 0 (0: none)."""
+    return secrets.randbits(63) or 1
 
 
 class Assembly:
@@ -146,6 +153,9 @@ class Supervisor:
     heartbeats: dict[str, tuple[float, float]] = field(default_factory=dict)  # role: last, period
     started_s: float | None = None  # the first update: the start-up timeout runs from it
     generation: int = 0  # +1 on every reset and every fault: the guard forgets on a change
+    # in SAFE_HOLD, what a reset must carry (SystemStatus.reset_nonce); drawn by `nonces`
+    reset_nonce: int = 0
+    nonces: Callable[[], int] = field(default=fresh_nonce, repr=False)
     _estop_sent_s: float = -1.0
     _reset_started_s: float | None = None
     _reset_sent_s: float = -1.0
@@ -155,6 +165,7 @@ class Supervisor:
         if self.mode != "SAFE_HOLD":
             self.fault = fault
             self.mode = "SAFE_HOLD"
+            self.reset_nonce = self.nonces()
             self._reset_started_s = None
             self._estop_sent_s = -1.0
             self.generation += 1
@@ -166,13 +177,19 @@ class Supervisor:
                 self.fault == f"controller {c}: safe hold":
             self.fault = f"controller {c}: {fault}"
 
-    def request_reset(self, now_s: float) -> str | None:
-        """An operator reset; None if taken, else why it is refused."""
+    def request_reset(self, now_s: float, nonce: int) -> str | None:
+        """An operator reset carrying `nonce`; None if taken, else why it is refused. Only
+        this hold's nonce is taken, once: a reset taken draws the next (a reset that times out
+        leaves the system in SAFE_HOLD, and the next reset needs the new one)."""
         if self.mode != "SAFE_HOLD":
             return f"nothing to reset (system {self.mode})"
+        if nonce != self.reset_nonce:
+            return f"refused: nonce {nonce} is not this safe hold's (a reset carries the " \
+                   "reset_nonce of the newest SystemStatus)"
         cause = self._missing(now_s)
         if cause:
             return f"cannot reset: {cause}"
+        self.reset_nonce = self.nonces()
         self._reset_started_s = now_s
         self._reset_sent_s = -1.0
         return None
@@ -298,7 +315,8 @@ class ServoComm:
         self.sub_state = self.inputs.subscribe(bus, keys.CTRL_STATE)
         self.sub_status = self.inputs.subscribe(bus, keys.CTRL_STATUS)
         self.sub_setpoint = self.inputs.subscribe(bus, keys.SYS_SETPOINT)
-        self.sub_ops = self.inputs.subscribe(bus, keys.OPS_COMMAND)
+        self.ops = board.OperatorCommands(bus, ROLE, self.inputs, ("estop", "reset"),
+                                          self.stats["ops"])
         self.sub_heartbeat = self.inputs.subscribe(bus, keys.PROC_HEARTBEAT)
         self.sub_fault = self.inputs.subscribe(bus, keys.SYS_FAULT)
         liveliness = bus.session.liveliness()
@@ -318,7 +336,6 @@ class ServoComm:
         self.pub_command = {c: bus.publisher(keys.CTRL_COMMAND, c) for c in CONTROLLERS}
         self.enc_command = {c: Encoder(msg.CONTROLLER_COMMAND, ROLE, epoch=epoch)
                             for c in CONTROLLERS}
-        self.replies = board.Replies(bus, ROLE)
         self._status_every = 1.0 / self.params.status_hz
         self._status_sent_s = -1.0
 
@@ -475,19 +492,17 @@ class ServoComm:
                 self.supervisor.heartbeats[role] = (now, m["period_ms"] * 1e-3)
 
     def _drain_ops(self, now: float) -> None:
-        while (sample := self.sub_ops.try_recv()) is not None:
-            m = self.stats["ops"].decode(msg.OPERATOR_COMMAND, sample.payload.to_bytes())
-            if m is None:
-                continue
+        for m in self.ops.take():
             if m["command"] == "estop":
                 self.log.warning("operator estop (%s)", m["argument"] or "no reason given")
                 self.supervisor.trip("operator estop")
-                self.replies.send(m, True, f"safe hold ({self.supervisor.fault})")
-            elif m["command"] == "reset":
-                refused = self.supervisor.request_reset(now)
+                self.ops.replies.send(m, True, f"safe hold ({self.supervisor.fault})")
+            else:  # reset
+                refused = self.supervisor.request_reset(now, m["nonce"])
                 self.log.warning("operator reset %s", refused or "taken")
-                self.replies.send(m, refused is None, refused or
-                                  "resetting every controller (READY once at standstill)")
+                self.ops.replies.send(m, refused is None, refused or
+                                      "resetting every controller (READY once at standstill)")
+                self._status_changed = True  # the next nonce, at once
 
     def _command(self, c: str, command: str, reason: str) -> None:
         with self.command_lock:  # two loops command: one numbering of each controller's
@@ -499,7 +514,8 @@ class ServoComm:
             s = self.supervisor
             fields = {"mode": s.mode, "fault": s.fault[:200], "modes": ",".join(
                 s.controller_modes[c] for c in CONTROLLERS), "forwarded": self.forwarded,
-                "rejected": self.rejected}
+                "rejected": self.rejected,
+                "reset_nonce": s.reset_nonce if s.mode == "SAFE_HOLD" else 0}
         self.pub_status.put(self.enc_status.encode(fields))
         self._status_changed = False
         self._status_sent_s = now

@@ -17,6 +17,7 @@ that answer. Exit status: 0 done, 1 refused or not seen in time, 2 a bad argumen
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import time
@@ -31,6 +32,7 @@ from handarm.supervisor.task import parse
 from .operator import Operator, client_config
 
 RUNS = Path("runs")
+INPUTS_WAIT_S = 1.2  # status: each process's InputStatus comes once a second
 SETTLE_S = 10.0  # reset: servo_comm retries until every controller is at standstill (5 s)
 
 
@@ -194,20 +196,28 @@ def run_command(op: Operator, command: str, argument: str, timeout: float) -> di
 def _status(op: Operator, timeout: float) -> dict[str, Any]:
     op.wait(lambda o: o.status is not None, timeout, "a system status from servo_comm")
     time.sleep(0.3)  # controllers' statuses (10 Hz) and the newest diagnostics
+    with contextlib.suppress(TimeoutError):  # the processes' input counts (1 Hz)
+        op.wait(lambda o: set(keys.HARDWARE_ROLES) & o.alive <= set(o.inputs),
+                INPUTS_WAIT_S, "every process's input status")
     with op.lock:
         s, d = dict(op.status or {}), dict(op.diag or {})
         controllers = {c: {"mode": m["mode"], "fault": m["fault"]}
                        for c, m in sorted(op.controllers.items())}
         alive = sorted(op.alive)
+    inputs = op.refused()
     out: dict[str, Any] = {
         "ok": True, "mode": s["mode"], "fault": s["fault"], "controllers": controllers,
-        "alive": alive, "forwarded": s["forwarded"], "rejected": s["rejected"]}
+        "alive": alive, "forwarded": s["forwarded"], "rejected": s["rejected"],
+        "inputs": inputs}
     lines = [f"system      {s['mode']}" + (f": {s['fault']}" if s["fault"] else ""),
              "controllers " + ", ".join(
                  f"{c} {v['mode']}" + (f" ({v['fault']})" if v["fault"] != "none" else "")
                  for c, v in controllers.items()),
              f"processes   {', '.join(alive) or 'none'}",
-             f"set-points  {s['forwarded']} forwarded, {s['rejected']} refused"]
+             f"set-points  {s['forwarded']} forwarded, {s['rejected']} refused",
+             "refused     " + ("; ".join(
+                 f"{role} " + ", ".join(f"{n} {r}" for r, n in v["refused"].items())
+                 for role, v in inputs.items() if v["refused"]) or "nothing on any input")]
     if d:
         out["task"] = {"name": d["task"], "behaviour": d["behaviour"], "t_s": d["task_t"],
                        "done": d["done"], "e_norm_m": d["e_norm"],

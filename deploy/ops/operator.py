@@ -42,6 +42,7 @@ class Operator:
         self.status: Message | None = None
         self.diag: Message | None = None
         self.controllers: dict[str, Message] = {}
+        self.inputs: dict[str, Message] = {}  # each process's InputStatus, by role
         self.alive: set[str] = set()  # roles holding proc/<role>/alive
         self.stats = DecodeStats()
         bus = session.Bus(zs, deployment)
@@ -54,6 +55,7 @@ class Operator:
                                   self._keep("diag", msg.SOLVER_DIAGNOSTICS)),
             zs.declare_subscriber(bus.subscription(keys.CTRL_STATUS), self._on_controller),
             zs.declare_subscriber(bus.subscription(keys.OPS_REPLY), self._on_reply),
+            zs.declare_subscriber(bus.subscription(keys.PROC_INPUTS), self._on_inputs),
             zs.liveliness().declare_subscriber(bus.subscription(keys.PROC_ALIVE),
                                                self._on_alive, history=True),
         ]
@@ -76,6 +78,20 @@ class Operator:
             with self.lock:
                 self.controllers[c] = m
 
+    def _on_inputs(self, sample: zenoh.Sample) -> None:
+        m = self.stats.decode(msg.INPUT_STATUS, sample.payload.to_bytes())
+        if m is not None:
+            with self.lock:
+                self.inputs[str(sample.key_expr).split("/")[-2]] = m
+
+    def refused(self) -> dict[str, dict[str, Any]]:
+        """Per process: what it refused on its inputs ({reason: count}, the nonzero ones) and
+        the newest refusal, from its newest InputStatus."""
+        with self.lock:
+            return {role: {"refused": {r: int(n) for r, n in zip(
+                msg.REJECT_REASONS, m["rejected"], strict=True) if n},
+                "last": m["last_reject"]} for role, m in sorted(self.inputs.items())}
+
     def _on_reply(self, sample: zenoh.Sample) -> None:
         m = self.stats.decode(msg.OPERATOR_REPLY, sample.payload.to_bytes())
         if m is not None and m["to"] == self.sender:
@@ -91,13 +107,22 @@ class Operator:
                 self.alive.discard(role)
 
     def send(self, command: str, argument: str = "") -> int:
-        """Publish one command; its seq (the boards' replies carry it)."""
-        self._pub.put(self._enc.encode({"command": command, "argument": argument}))
+        """Publish one command; its seq (the boards' replies carry it). A reset carries the
+        reset_nonce of the newest SystemStatus received (0 if none: servo_comm refuses it)."""
+        with self.lock:
+            nonce = self.status["reset_nonce"] if command == "reset" and self.status else 0
+        self._pub.put(self._enc.encode({"command": command, "argument": argument,
+                                        "nonce": nonce}))
         return self._enc.seq
 
     def request(self, command: str, argument: str = "", timeout: float = 5.0) -> Message:
         """Send a command and wait for the answer of the board that handles it
-        (messages.OPERATOR_REPLY); TimeoutError if none comes."""
+        (messages.OPERATOR_REPLY); TimeoutError if none comes. A reset first waits (within
+        `timeout`) for a SystemStatus, whose nonce it carries."""
+        if command == "reset":
+            end = time.monotonic() + timeout
+            self.wait(lambda o: o.status is not None, timeout, "the system's status")
+            timeout = max(0.1, end - time.monotonic())
         seq = self.send(command, argument)
         board = HANDLER[command]
         self.wait(lambda o: seq in o.replies, timeout, f"{board}'s answer to {command}")

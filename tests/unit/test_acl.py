@@ -28,8 +28,8 @@ def test_each_role_may_publish_exactly_its_streams() -> None:
     a = acl.access_control("d")
     assert _allowed(a, "kinematics", "ingress", "put") == {
         "handarm/d/sys/setpoint", "handarm/d/sys/diag", "handarm/d/ops/reply/kinematics",
-        "handarm/d/proc/kinematics/heartbeat", "handarm/d/sys/fault/kinematics",
-        "handarm/d/fault/reply/kinematics"}
+        "handarm/d/proc/kinematics/heartbeat", "handarm/d/proc/kinematics/inputs",
+        "handarm/d/sys/fault/kinematics", "handarm/d/fault/reply/kinematics"}
     # only the injector injects faults, and it moves nothing
     assert _allowed(a, "injector", "ingress", "put") == {"handarm/d/fault/*"}
     assert _allowed(a, "servo_comm", "ingress", "put") >= {"handarm/d/ctrl/*/setpoint"}

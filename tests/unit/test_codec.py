@@ -76,10 +76,15 @@ def sample(schema: Schema, controller: str = "puma") -> dict[str, Any]:
                     e_norm=1.1e-3, alpha=[0.9, 0.1, 0.0], lam=2.5e3, latched=False, stuck=False,
                     damped=True, velocity_scale=1.0, late=3, cycles=1250)
     if schema is m.SYSTEM_STATUS:
-        return dict(mode="RUNNING", fault="", modes="RUNNING,RUNNING,RUNNING", forwarded=10,
-                    rejected=0)
+        return dict(mode="SAFE_HOLD", fault="operator estop", modes="RUNNING,RUNNING,RUNNING",
+                    forwarded=10, rejected=0, reset_nonce=2**62 + 12345)
     if schema is m.OPERATOR_COMMAND:
-        return dict(command="task", argument='[task]\nkind = "line"\nlength = 0.15\n')
+        return dict(command="task", argument='[task]\nkind = "line"\nlength = 0.15\n', nonce=0)
+    if schema is m.INPUT_STATUS:
+        rejected = [0] * len(m.REJECT_REASONS)
+        rejected[m.REJECT_REASONS.index("wrong_size")] = 28
+        return dict(accepted=120_000, rejected=rejected,
+                    last_reject="setpoint: JointSetpoint.q: 14 items, 15 expected (wrong_size)")
     if schema is m.OPERATOR_REPLY:
         return dict(to="operator/ctl-4242", command_seq=3, command="reset", accepted=False,
                     detail="cannot reset: controller puma silent for 300 ms")
@@ -172,7 +177,7 @@ def test_round_trip(schema: Schema, controller: str) -> None:
 
 def test_every_schema_has_a_sample() -> None:
     assert {s.name for s in m.ALL} == {s.name for s, _ in CASES}
-    assert len(m.ALL) == 18
+    assert len(m.ALL) == 19
 
 
 def test_a_schema_cannot_redeclare_a_header_field() -> None:
@@ -300,8 +305,8 @@ def test_too_large_is_checked_before_unpacking() -> None:
     assert state_reason(big) == "too_large"
     assert reason_of(m.OPERATOR_COMMAND, b"\x80" * 16385) == "too_large"  # its own 16384
     # an 8192-character argument fits; 8193 is too long
-    cmd = codec.encode(m.OPERATOR_COMMAND, {"command": "task", "argument": "a" * 8192},
-                       header())
+    cmd = codec.encode(m.OPERATOR_COMMAND, {"command": "task", "argument": "a" * 8192,
+                                            "nonce": 0}, header())
     assert len(cmd) < 16384
     d = msgpack.unpackb(codec.unseal(cmd))
     d["argument"] += "a"

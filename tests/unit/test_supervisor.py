@@ -188,14 +188,42 @@ def test_supervisor_modes_fault_estop_and_reset() -> None:
     assert s.update(0.03) == []  # estops repeat at most every 100 ms
     s.controller_modes.update(puma="SAFE_HOLD", hand_a="SAFE_HOLD")
     s.alive.discard("kinematics")
-    assert "board kinematics" in s.request_reset(0.04)  # the cause must be gone first
+    nonce = s.reset_nonce
+    assert nonce != 0
+    assert "board kinematics" in s.request_reset(0.04, nonce)  # the cause must be gone first
     s.alive.add("kinematics")
     _live(s, 0.05)
-    assert s.request_reset(0.05) is None
+    assert s.request_reset(0.05, nonce) is None
+    assert s.reset_nonce not in (0, nonce)  # taken: the next reset needs the next nonce
     assert len(s.update(0.05)) == 3 and s.mode == "SAFE_HOLD"  # reset sent to all three
     s.controller_modes.update(puma="READY", hand_a="READY", hand_b="READY")
     s.update(0.06)
     assert s.mode == "READY" and s.fault == ""
+
+
+def test_a_reset_needs_this_holds_nonce_once_and_no_recorded_one() -> None:
+    drawn = iter(range(101, 200))
+    s = Supervisor(ServoCommParams(), nonces=lambda: next(drawn))
+    _live(s, 0.0)
+    s.controller_modes.update(puma="RUNNING", hand_a="RUNNING", hand_b="RUNNING")
+    s.update(0.0)
+    assert s.mode == "RUNNING" and s.reset_nonce == 0
+    s.trip("operator estop")
+    assert s.reset_nonce == 101
+    s.controller_modes.update(puma="SAFE_HOLD", hand_a="SAFE_HOLD", hand_b="SAFE_HOLD")
+    for wrong in (0, 100, 102):  # none, an older hold's, a guess
+        assert "nonce" in s.request_reset(0.01, wrong) and s.reset_nonce == 101
+    assert s.request_reset(0.01, 101) is None and s.reset_nonce == 102
+    assert "nonce 101 is not" in s.request_reset(0.02, 101)  # the same reset, replayed
+    s.controller_modes.update(puma="READY", hand_a="READY", hand_b="READY")
+    s.update(0.03)
+    assert s.mode == "READY"
+    s.controller_modes.update(puma="RUNNING", hand_a="RUNNING", hand_b="RUNNING")
+    s.update(0.04)
+    s.trip("operator estop")  # a later hold: every earlier nonce is void
+    assert s.reset_nonce == 103
+    assert all("nonce" in s.request_reset(0.05, n) for n in (101, 102))
+    assert "nothing to reset" in Supervisor(ServoCommParams()).request_reset(0.0, 0)
 
 
 def test_supervisor_trips_on_a_lost_board_and_a_silent_controller() -> None:
@@ -232,7 +260,7 @@ def test_supervisor_times_out_a_silent_heartbeat_at_3_5_periods() -> None:
     s.update(0.176)
     assert s.mode == "SAFE_HOLD"
     assert s.fault == "process kinematics silent: no heartbeat for 176 ms (period 50 ms)"
-    assert "kinematics silent" in s.request_reset(0.18)  # the cause is still there
+    assert "kinematics silent" in s.request_reset(0.18, s.reset_nonce)  # the cause remains
 
 
 def test_supervisor_start_up_timeout_names_what_never_started() -> None:
