@@ -143,7 +143,9 @@ def _rejects() -> list[str]:
            "`rejected` (one count per reason, in the order below, since it started) and "
            "`last_reject` (the newest refusal: the input, the reason, the detail). It also logs "
            "a warning at most once a second naming what it refused since the last one. A "
-           "controller's set-point refusals are in its ControllerStatus too (`rejected_*`).",
+           "controller's set-point refusals are in its ControllerStatus too (`rejected_*`). "
+           "An input received through a ring (newest wins) counts what it reads: a message a "
+           "newer one overwrote before it was read is neither used nor counted.",
            100), ""]
     out += [f"{i}. `{r}`" for i, r in enumerate(msg.REJECT_REASONS)]
     return [*out, "", textwrap.fill(

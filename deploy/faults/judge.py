@@ -33,7 +33,6 @@ from handarm.servo_emulator.hardware import controller_config
 
 from . import stalls
 
-HEADER_KEYS = {"t_ns", "seq", "sender", "epoch"}
 Event = dict[str, Any]  # a recorded message (its tick and t_ns)
 STALLS = "stalls"  # the run's directory of the CPU probes' files (stalls.py)
 DETAIL_CHARS = 600  # a result's detail is cut there (a soak's false faults can be many)
@@ -90,7 +89,7 @@ def read_windows(path: Path, marks: list[Mark]) -> list[Window]:
     starts = [m.t0_ns for m in marks]
     windows = [Window() for _ in marks]
     for topic, _, m in reader.messages(path):
-        if not m.keys() >= HEADER_KEYS:
+        if not reader.has_header(m):
             continue  # a liveliness token's put or delete, a corrupted message
         i = bisect.bisect_right(starts, m["t_ns"]) - 1
         if i < 0 or m["t_ns"] > marks[i].t1_ns:

@@ -46,6 +46,16 @@ def _cut_short(path: Path | str, error: Exception) -> ValueError:
                       f"cleanly) or not a recording ({detail})")
 
 
+HEADER_KEYS = frozenset(("v", "sender", "epoch", "seq", "t_ns", "origin_ns"))
+
+
+def has_header(m: dict[str, Any]) -> bool:
+    """Whether a recorded message carries the header every valid message has: not a
+    liveliness token's record, nor a map the codec refused for want of it (the recorder writes
+    what the wire carried)."""
+    return m.keys() >= HEADER_KEYS
+
+
 def messages(path: Path | str) -> Iterator[tuple[str, int, dict[str, Any]]]:
     """(topic, log_time_ns, message) of every message, in the order they were received."""
     with open(path, "rb") as f:

@@ -54,6 +54,8 @@ def _read(path: Path, window_ns: tuple[int, int] | None = None) -> dict[str, Any
     tasks: list[str] = []
     join = LatencyJoin(window_ns)
     for topic, _, m in reader.messages(path):
+        if not reader.has_header(m):
+            continue  # a liveliness token, or a malformed message someone put on a key
         kind = topic.split("/", 2)[2]
         join.add(topic, m)
         if kind == "sys/diag":

@@ -20,10 +20,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import msgpack
 import numpy as np
 from test_launch import CI  # tests/bus is on the path
 
 from handarm.cli import main
+from handarm.deploy.ops.operator import Operator
 from handarm.deploy.record import reader
 from handarm.kinematics import models
 from handarm.protocol import codec, keys, session
@@ -268,3 +270,144 @@ def test_a_foreign_epoch_set_point_is_refused_and_a_reset_resumes(tmp_path: Path
     assert first["mode"] == "RUNNING" and first["fault"] == "none"
     modes = [m["mode"] for m in statuses[statuses.index(first):]]
     assert modes[-1] in ("RUNNING", "SAFE_HOLD") and "RUNNING" in modes[modes.index("READY"):]
+
+
+def _reply_to(sub: Any, sender: str, seq: int, timeout: float = 5.0) -> dict[str, Any]:
+    """The OperatorReply to (sender, seq) among the replies `sub` receives."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        sample = sub.try_recv()
+        if sample is None:
+            time.sleep(0.01)
+            continue
+        m = codec.decode(msg.OPERATOR_REPLY, sample.payload.to_bytes())
+        if (m["to"], m["command_seq"]) == (sender, seq):
+            return m
+    raise AssertionError(f"no reply to {sender} seq {seq} within {timeout:g} s")
+
+
+def _drain(sub: Any) -> None:
+    while sub.try_recv() is not None:
+        pass
+
+
+def _reset(op: Operator) -> dict[str, Any]:
+    """A reset taken (retried until every controller is at standstill), then RUNNING."""
+    end = time.monotonic() + 10.0
+    while (reply := op.request("reset", "", 5.0))["accepted"] is False:
+        assert "cannot reset" in reply["detail"] and time.monotonic() < end, reply
+        time.sleep(0.2)
+    op.wait(lambda o: o.mode() == "RUNNING", 10.0, "the system RUNNING")
+    return reply
+
+
+def _reasons(schema: Any, payloads: list[bytes]) -> dict[str, int]:
+    """How many of `payloads` a receiver refuses, per reason."""
+    reasons: dict[str, int] = {}
+    for payload in payloads:
+        try:
+            codec.decode(schema, payload)
+        except codec.ProtocolError as e:
+            reasons[e.reason] = reasons.get(e.reason, 0) + 1
+    return reasons
+
+
+def _refused(op: Operator, role: str) -> tuple[int, dict[str, int]]:
+    """(accepted, {reason: count}) of the newest InputStatus of `role` after this call."""
+    with op.lock:
+        op.inputs.pop(role, None)
+    op.wait(lambda o: role in o.inputs, 3.0, f"{role}'s input status")
+    with op.lock:
+        m = op.inputs[role]
+    return m["accepted"], dict(zip(msg.REJECT_REASONS, (int(n) for n in m["rejected"]),
+                                   strict=True))
+
+
+def test_replayed_and_older_commands_are_refused_and_malformed_inputs_counted(
+        tmp_path: Path) -> None:
+    """The exact bytes of an earlier estop, an estop of an older epoch and, in a later hold, the
+    bytes of an earlier reset are refused, each with a reply, and change nothing; a reset under
+    another sender name with the earlier hold's nonce too. Then 28 malformed payloads on each
+    of sys/setpoint and sys/state: servo_comm counts exactly that many, by reason, on
+    proc/<role>/inputs; kinematics and force_acq count those they read (a newest-wins input:
+    one that a newer state overwrote first was never read)."""
+    run = tmp_path / "run"
+    with running_hold(run) as launched, session.open_session(
+            session.make_config("client", [launched.endpoint])) as zs:
+        bus = session.Bus(zs, "default")
+        op = Operator(zs, "default", sender="operator/pytest")
+        sent = bus.subscriber(keys.OPS_COMMAND)  # this session's own commands, as sent
+        replies = bus.subscriber(keys.OPS_REPLY)
+        raw_ops = zs.declare_publisher(bus.key(keys.OPS_COMMAND))
+        try:
+            _, before = _refused(op, "servo_comm")
+            assert op.request("estop", "pytest")["accepted"]
+            estop = sent.recv().payload.to_bytes()
+            op.wait(lambda o: o.mode() == "SAFE_HOLD", 5.0, "safe hold")
+            nonce = op.status["reset_nonce"] if op.status else 0
+            assert _reset(op)["accepted"] and nonce != 0
+            reset = next(s.payload.to_bytes() for s in iter(sent.try_recv, None)
+                         if codec.decode(msg.OPERATOR_COMMAND, s.payload.to_bytes())["command"]
+                         == "reset")
+            # 1. the estop's bytes again, and an estop of an older epoch: refused, RUNNING
+            _drain(replies)
+            raw_ops.put(estop)
+            r = _reply_to(replies, "operator/pytest", 1)
+            assert not r["accepted"] and "replayed or reordered" in r["detail"], r
+            older = codec.Encoder(msg.OPERATOR_COMMAND, "operator/pytest",
+                                  epoch=op._enc.epoch - 1, first_seq=1000)
+            raw_ops.put(older.encode({"command": "estop", "argument": "old", "nonce": 0}))
+            r = _reply_to(replies, "operator/pytest", 1000)
+            assert not r["accepted"] and "replayed or reordered" in r["detail"], r
+            time.sleep(0.5)
+            assert op.mode() == "RUNNING", op.status
+            # 2. a later hold: the earlier reset's bytes, and its nonce under a new name
+            assert op.request("estop", "pytest again")["accepted"]
+            op.wait(lambda o: o.mode() == "SAFE_HOLD", 5.0, "safe hold")
+            time.sleep(0.5)  # at standstill: a reset with the right nonce would be taken
+            _drain(replies)
+            raw_ops.put(reset)
+            seq = codec.decode(msg.OPERATOR_COMMAND, reset)["seq"]
+            r = _reply_to(replies, "operator/pytest", seq)
+            assert not r["accepted"] and "replayed or reordered" in r["detail"], r
+            forged = codec.Encoder(msg.OPERATOR_COMMAND, "operator/replayer")
+            raw_ops.put(forged.encode({"command": "reset", "argument": "", "nonce": nonce}))
+            r = _reply_to(replies, "operator/replayer", 1)
+            assert not r["accepted"] and f"nonce {nonce} is not" in r["detail"], r
+            time.sleep(0.5)
+            assert op.mode() == "SAFE_HOLD", op.status
+            _reset(op)
+            _, after = _refused(op, "servo_comm")
+            assert after["stale"] - before["stale"] == 3, (before, after)
+            # 3. malformed board inputs, counted by reason, exactly
+            counts = {role: _refused(op, role)[1] for role in ("servo_comm", "kinematics",
+                                                                "force_acq")}
+            bad = [b"\xc1" * 12, codec.seal(msgpack.packb({"v": 1})), b"\x80" * 5000,
+                   b""] * 7  # 28
+            setpoint = zs.declare_publisher(bus.key(keys.SYS_SETPOINT))
+            for payload in bad:
+                setpoint.put(payload)
+            states = bus.subscriber(keys.SYS_STATE)
+            state = zs.declare_publisher(bus.key(keys.SYS_STATE))
+            for payload in bad:  # each just after a real state (not after our own, which
+                while _reasons(msg.SYSTEM_STATE, [states.recv().payload.to_bytes()]):
+                    pass  # this session receives too): none overwritten unread
+                state.put(payload)
+            time.sleep(0.3)
+            for role, schema in (("servo_comm", msg.JOINT_SETPOINT),
+                                 ("kinematics", msg.SYSTEM_STATE),
+                                 ("force_acq", msg.SYSTEM_STATE)):
+                _, now = _refused(op, role)
+                new = {r: n - counts[role][r] for r, n in now.items() if n != counts[role][r]}
+                expected = _reasons(schema, bad)
+                if role == "servo_comm":  # sys/setpoint: a FIFO, every message read
+                    assert new == expected, (role, new)
+                else:  # sys/state: the newest state, a ring of one (SPEC.md, "Quality of
+                    # service"): a payload a newer state overwrote was never read, nor counted
+                    assert all(new[r] <= expected.get(r, 0) for r in new), (role, new)
+                    assert sum(new.values()) >= len(bad) // 2, (role, new)
+            assert op.mode() == "RUNNING", op.status
+        finally:
+            op.close()
+    holds = launched.summary["safe_holds"]
+    assert len(holds) == 2 and all("estop" in h for h in holds), holds
