@@ -37,7 +37,7 @@ from handarm.deploy.ops.operator import Operator
 from handarm.deploy.system.processes import Process
 from handarm.protocol import keys, session
 from handarm.protocol import messages as msg
-from handarm.protocol.codec import Encoder
+from handarm.protocol.codec import DecodeStats, Encoder
 from handarm.runtime import log
 from handarm.runtime.net import wait_socket
 from handarm.runtime.signals import StopFlag
@@ -171,6 +171,7 @@ class HardwareRelay:
     def __init__(self, bus: session.Bus, period_ns: int, every: int, record: Record,
                  stop: StopFlag) -> None:
         self.inputs = board.Inputs()
+        self.stats: dict[str, DecodeStats] = {}  # nothing decoded, nothing refused
         self.period_ns, self.every, self.record, self.stop = period_ns, every, record, stop
         self.out = [_Out(bus, keys.CTRL_STATE, c) for c in msg.CONTROLLERS]
         self.sub = self.inputs.subscribe(bus, keys.CTRL_SETPOINT)
@@ -212,6 +213,7 @@ class ServoCommRelay:
 
     def __init__(self, bus: session.Bus) -> None:
         self.inputs = board.Inputs()
+        self.stats: dict[str, DecodeStats] = {}  # nothing decoded, nothing refused
         self.sub_state = self.inputs.subscribe(bus, keys.CTRL_STATE)
         self.sub_setpoint = self.inputs.subscribe(bus, keys.SYS_SETPOINT)
         self.bits = {bus.key(keys.CTRL_STATE, c): 1 << i for i, c in enumerate(msg.CONTROLLERS)}
@@ -255,6 +257,7 @@ class KinematicsRelay:
 
     def __init__(self, bus: session.Bus, every: int) -> None:
         self.inputs = board.Inputs()
+        self.stats: dict[str, DecodeStats] = {}  # nothing decoded, nothing refused
         self.every = every
         self.sub = self.inputs.subscribe(bus, keys.SYS_STATE)
         self.out = _Out(bus, keys.SYS_SETPOINT)

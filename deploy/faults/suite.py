@@ -595,6 +595,120 @@ def foreign_epoch(run: FaultRun) -> None:
     run.end(mark, settle_s=1.0)
 
 
+def _reply(sub: Any, sender: str, seq: int, timeout: float = 5.0) -> dict[str, Any] | None:
+    """The OperatorReply to (sender, seq) among what `sub` receives (None if none came)."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        sample = sub.try_recv()
+        if sample is None:
+            time.sleep(0.01)
+            continue
+        with contextlib.suppress(codec.ProtocolError):
+            m = codec.decode(msg.OPERATOR_REPLY, sample.payload.to_bytes())
+            if (m["to"], m["command_seq"]) == (sender, seq):
+                return m
+    return None
+
+
+def replayed_reset(run: FaultRun) -> None:
+    """A reset is recorded as it leaves a hold; in the next hold (an operator estop) its exact
+    bytes are sent again, and a reset under a new sender name with that hold's nonce: both
+    refused with a reply, the system stays held; then the operator's own reset is taken."""
+    d = run.cfg.bus.deployment
+    with run.session_as("recorder") as rec, run.session_as("operator") as zs:
+        bus = session.Bus(zs, d)
+        sent = session.Bus(rec, d).subscriber(keys.OPS_COMMAND)  # what a recording holds
+        replies = bus.subscriber(keys.OPS_REPLY)
+        run.moving(0.5)
+        run.op.request("estop", "faults: a hold to record a reset in")
+        run.op.wait(lambda o: o.mode() == "SAFE_HOLD", 5.0, "safe hold", run.system.check)
+        with run.op.lock:
+            nonce = int((run.op.status or {}).get("reset_nonce", 0))
+        run.moving(1.0)  # resets, and runs again
+        recorded = [p for s in iter(sent.try_recv, None) if (p := s.payload.to_bytes())
+                    and codec.decode(msg.OPERATOR_COMMAND, p)["command"] == "reset"]
+        mark = run.begin("replayed reset", "an earlier hold's reset: its bytes, and its nonce "
+                         "under another name", expect="operator estop")
+        run.op.request("estop", "faults: the hold a replay must not leave")
+        run.held_within(2.0)
+        time.sleep(0.5)  # at standstill: a reset with this hold's nonce would be taken
+        while replies.try_recv() is not None:
+            pass
+        pub = zs.declare_publisher(bus.key(keys.OPS_COMMAND))
+        refused = 0
+        for payload in recorded[-1:]:
+            pub.put(payload)
+            r = _reply(replies, run.op.sender, codec.decode(msg.OPERATOR_COMMAND, payload)["seq"])
+            refused += r is not None and not r["accepted"]
+            mark.notes.append(f"recorded bytes: {'no reply' if r is None else r['detail']}")
+        forged = codec.Encoder(msg.OPERATOR_COMMAND, "operator/replayer")
+        pub.put(forged.encode({"command": "reset", "argument": "", "nonce": nonce}))
+        r = _reply(replies, "operator/replayer", 1)
+        refused += r is not None and not r["accepted"]
+        mark.notes.append(f"old nonce: {'no reply' if r is None else r['detail']}")
+        pub.undeclare()
+        time.sleep(0.5)
+        held = run.op.mode() == "SAFE_HOLD"
+        mark.notes.append(f"{refused} of 2 refused, system {run.op.mode()}")
+        mark.live_ok = refused == 2 and held and len(recorded) > 0
+    run.end(mark, settle_s=0.2)
+
+
+MALFORMED_EACH = 28  # malformed payloads on each board input
+
+
+def malformed_inputs(run: FaultRun) -> None:
+    """Malformed payloads on the boards' inputs, from the logins allowed to publish there:
+    sys/setpoint (servo_comm's, a FIFO: every one counted), sys/state (kinematics' and
+    force_acq's newest-wins input: those read are counted), ops/command (every board's):
+    nothing moves, nothing holds, and each board's InputStatus counts them."""
+    run.moving(1.0)
+    d = run.cfg.bus.deployment
+    bad = [b"\xc1" * 12, codec.seal(msgpack.packb({"v": 1})), b"\x80" * 5000,
+           b""] * (MALFORMED_EACH // 4)
+    roles = ("servo_comm", "kinematics", "force_acq")
+    before = {role: run.op.refused_total(role) for role in roles}
+    mark = run.begin("malformed inputs", f"{len(bad)} malformed payloads on each of "
+                     "sys/setpoint, sys/state and ops/command")
+    with run.session_as("monitor") as watch:
+        states = watch.declare_subscriber(keys.key(d, keys.SYS_STATE),
+                                          zenoh.handlers.RingChannel(1))
+        for role, stream in (("kinematics", keys.SYS_SETPOINT), ("servo_comm", keys.SYS_STATE),
+                             ("operator", keys.OPS_COMMAND)):
+            with run.session_as(role) as zs:
+                pub = zs.declare_publisher(keys.key(d, stream))
+                for payload in bad:
+                    if stream is keys.SYS_STATE:  # just after a real state: read before the
+                        _next_state(states)  # next one overwrites it
+                    pub.put(payload)
+                pub.undeclare()
+        states.undeclare()
+    time.sleep(0.5)
+    after = {role: run.op.refused_total(role) for role in roles}
+    n = len(bad)
+    new = {role: after[role] - before[role] for role in roles}
+    mark.notes.append(", ".join(f"{role} +{new[role]}" for role in roles))
+    # servo_comm reads sys/setpoint and ops/command in FIFOs: exactly; the others read
+    # ops/command (a ring of 64: all) and the newest sys/state (at least half)
+    mark.live_ok = new["servo_comm"] == 2 * n and all(
+        n + n // 2 <= new[role] <= 2 * n for role in ("kinematics", "force_acq"))
+    run.end(mark, settle_s=0.2)
+
+
+def _next_state(sub: Any, timeout: float = 2.0) -> None:
+    """Until a valid SystemState arrives on `sub` (not one of the malformed ones)."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        sample = sub.try_recv()
+        if sample is None:
+            time.sleep(0.0002)
+            continue
+        with contextlib.suppress(codec.ProtocolError):
+            codec.decode(msg.SYSTEM_STATE, sample.payload.to_bytes())
+            return
+    raise LaunchError(f"no system state within {timeout:g} s")
+
+
 def no_fault(run: FaultRun) -> None:
     """Lines back and forth for `run.soak_s` s: no fault may be detected."""
     run.moving(0.2)
@@ -621,6 +735,7 @@ SCENARIOS: dict[str, Callable[[FaultRun], None]] = {
     "duplicate": duplicate, "corrupt": corrupt, "infeasible": infeasible, "hostile": hostile,
     "reflex": reflex, "frozen": frozen, "sensors-silent": sensors_silent, "flood": flood,
     "rogue-sessions": rogue_sessions, "foreign-epoch": foreign_epoch,
+    "replayed-reset": replayed_reset, "malformed-inputs": malformed_inputs,
     **{f"kill-{n}": kill_restart(n) for n in ("kinematics", "force_acq", "servo_comm",
                                               "emulator")},
     "restart-cycles": restart_cycles,

@@ -92,6 +92,15 @@ class Operator:
                 msg.REJECT_REASONS, m["rejected"], strict=True) if n},
                 "last": m["last_reject"]} for role, m in sorted(self.inputs.items())}
 
+    def refused_total(self, role: str, timeout: float = 3.0) -> int:
+        """The messages `role` has refused on its inputs, from an InputStatus that came after
+        this call (TimeoutError if none does within `timeout`)."""
+        with self.lock:
+            self.inputs.pop(role, None)
+        self.wait(lambda o: role in o.inputs, timeout, f"{role}'s input status")
+        with self.lock:
+            return int(sum(self.inputs[role]["rejected"]))
+
     def _on_reply(self, sample: zenoh.Sample) -> None:
         m = self.stats.decode(msg.OPERATOR_REPLY, sample.payload.to_bytes())
         if m is not None and m["to"] == self.sender:
