@@ -689,9 +689,10 @@ def malformed_inputs(run: FaultRun) -> None:
     new = {role: after[role] - before[role] for role in roles}
     mark.notes.append(", ".join(f"{role} +{new[role]}" for role in roles))
     # servo_comm reads sys/setpoint and ops/command in FIFOs: exactly; the others read
-    # ops/command (a ring of 64: all) and the newest sys/state (at least half)
+    # ops/command (a ring of 64: all) and the newest sys/state (a ring of one: what a newer
+    # state did not overwrite first)
     mark.live_ok = new["servo_comm"] == 2 * n and all(
-        n + n // 2 <= new[role] <= 2 * n for role in ("kinematics", "force_acq"))
+        n < new[role] <= 2 * n for role in ("kinematics", "force_acq"))
     run.end(mark, settle_s=0.2)
 
 

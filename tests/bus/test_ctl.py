@@ -405,7 +405,7 @@ def test_replayed_and_older_commands_are_refused_and_malformed_inputs_counted(
                 else:  # sys/state: the newest state, a ring of one (SPEC.md, "Quality of
                     # service"): a payload a newer state overwrote was never read, nor counted
                     assert all(new[r] <= expected.get(r, 0) for r in new), (role, new)
-                    assert sum(new.values()) >= len(bad) // 2, (role, new)
+                    assert sum(new.values()) >= 1, (role, new)
             assert op.mode() == "RUNNING", op.status
         finally:
             op.close()
