@@ -71,10 +71,22 @@ def test_every_scenario_passes_and_nothing_is_wrongly_applied(
     assert all(r.max_limit_excess_rad == 0.0 for r in run.values())
 
 
+def test_replayed_resets_are_refused_and_malformed_inputs_counted(
+        run: dict[str, judge.Result]) -> None:
+    replayed = run["replayed reset"]
+    assert "2 of 2 refused, system SAFE_HOLD" in replayed.detail, replayed.detail
+    assert "replayed or reordered" in replayed.detail and "nonce" in replayed.detail
+    malformed = run["malformed inputs"]
+    n = suite.MALFORMED_EACH
+    assert not malformed.detected and f"servo_comm +{2 * n}," in malformed.detail, \
+        malformed.detail
+
+
 def test_no_fault_and_tolerated_faults_raise_no_fault(run: dict[str, judge.Result]) -> None:
     for name in ("no fault", "random loss 5 %", "burst below the threshold", "delay and jitter",
                  "reorder", "duplicate", "corrupt", "infeasible commands",
-                 "hostile payloads", "rogue sessions", "foreign epoch", "between scenarios"):
+                 "hostile payloads", "rogue sessions", "foreign epoch", "malformed inputs",
+                 "between scenarios"):
         assert not run[name].detected, (name, run[name].detail)
 
 
