@@ -80,8 +80,8 @@ class Stream:
 
 HW_READERS = ("servo_comm", "recorder")
 HARDWARE_ROLES = ("emulator", "servo_comm", "force_acq", "kinematics")
-# The roles that watch and steer but run no loop: the bus must never wait for them
-# (session.open_session gives them a zid that every session sends to without blocking).
+# The roles that watch and steer but run no loop. The bus never waits for them, nor for any
+# session but the loop's (session.ONLY_LOOPS_HOLD: decided by the link, not the role).
 OBSERVER_ROLES = ("recorder", "operator", "monitor", "injector")
 STREAMS: tuple[Stream, ...] = (
     Stream("ctrl/{controller}/state", msg.CONTROLLER_STATE, "emulator", HW_READERS,

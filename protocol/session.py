@@ -23,7 +23,7 @@ from typing import Any
 import zenoh
 
 from . import credentials, interposer, keys
-from .keys import OBSERVER_ROLES, ROLES, QoS, Stream
+from .keys import OBSERVER_ROLES, QoS, Stream
 
 MODES = ("peer", "client", "router")
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"  # where clients connect unless told otherwise
@@ -39,59 +39,28 @@ LINK_CONFIG = {**{f"transport/link/tx/queue/size/{p}": 16 for p in (
     # zenoh drops a fragmented message above this at the receiving link, before any Python
     # sees it (a flood of large payloads never reaches the router's routing)
     "transport/link/rx/max_message_size": MAX_MESSAGE_BYTES}
-# Observers never hold the bus. A BLOCK message waits at every hop for room in the link's
-# queue, and the router's routing thread waits with it: a session that stops reading would hold
-# every loop's messages for up to zenoh's block/wait_before_close (5 s). So each observer
-# session (keys.OBSERVER_ROLES) opens with a zid of its role's OBSERVER_SLOTS (open_session
-# takes the first free one: zenoh refuses a zid already connected), and every session of the
-# project (router, mesh peers) sends to those zids as DROP (a zenoh QoS overwrite on egress):
-# an observer that falls behind loses messages (the recorder counts them), the loops never
-# wait for it (docs/decisions.md, "Observers never hold the bus").
-OBSERVER_SLOTS = 16  # concurrent sessions of one observer role on one router
-_ZID_PREFIX = int.from_bytes(b"handarm", "big") << 64  # zids read "68616e6461726d..."
-RETRY_S = 0.1  # between two rounds of an observer's zids, while its connect timeout lasts
-
-
-def observer_zid(role: str, slot: int) -> str:
-    """The zid of slot `slot` of observer role `role` (hex, as zenoh spells a zid)."""
-    if role not in OBSERVER_ROLES:
-        raise ValueError(f"{role!r} is not an observer role (one of {', '.join(OBSERVER_ROLES)})")
-    if not 0 <= slot < OBSERVER_SLOTS:
-        raise ValueError(f"observer slot {slot}: 0-{OBSERVER_SLOTS - 1}")
-    return f"{_ZID_PREFIX | ROLES.index(role) << 16 | slot:x}"
-
-
-def observer_role(role: str | None) -> str | None:
-    """The `observer` a session of `role` opens as: the role itself if it runs no loop
-    (keys.OBSERVER_ROLES), None for a loop's role or no role."""
-    return role if role in OBSERVER_ROLES else None
-
-
-def observer_of(zid: str) -> tuple[str, int] | None:
-    """(role, slot) of an observer zid; None for any other."""
-    try:
-        n = int(zid, 16)
-    except ValueError:
-        return None
-    role, slot = n >> 16 & 0xFFFF, n & 0xFFFF
-    if n >> 64 != _ZID_PREFIX >> 64 or n >> 32 & 0xFFFFFFFF or role >= len(ROLES) \
-            or ROLES[role] not in OBSERVER_ROLES or slot >= OBSERVER_SLOTS:
-        return None
-    return ROLES[role], slot
-
-
-OBSERVERS_NEVER_BLOCK = [{
-    "id": "observers-never-block",
-    "zids": [observer_zid(r, s) for r in OBSERVER_ROLES for s in range(OBSERVER_SLOTS)],
-    "messages": ["put", "delete"], "flows": ["egress"],
-    "overwrite": {"congestion_control": "drop"}}]
-# An observer that does not read for a while (starved of CPU, stopped) loses what its link's
-# buffers cannot hold: the router drops toward it rather than wait. A fixed 4 MiB receive
-# buffer (the kernel caps it at net.core.rmem_max and doubles it) instead of the kernel's
-# tuning, which keeps a slow reader's buffer small: a longer stall before a loss, not none.
-OBSERVER_LINK = {"transport/link/tcp/so_rcvbuf": 4 << 20}
+# Only the loop holds the bus. A BLOCK message waits at every hop for room in the link's queue,
+# and the router's routing thread waits with it: a session that stops reading (a stalled tool,
+# any login, any number of them) would hold every loop's messages for up to zenoh's
+# block/wait_before_close (5 s). So the loop processes of a host (keys.HARDWARE_ROLES) link to
+# their router over a unix socket in an owner-only directory (LOOP_PROTOCOL: only the user who
+# launched the system can connect there), and every session that forwards or sends to others
+# (the router, mesh peers) sends on every other link as DROP (a zenoh QoS overwrite on egress,
+# decided by the link a session came on, which the router knows for certain): a reader over
+# the network, whoever it is, loses what it does not read in time, the loop never waits for
+# it (docs/decisions.md, "Only the loop holds the bus").
+LOOP_PROTOCOL = "unixsock-stream"
 PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream", "unixpipe", "serial",
              "vsock")
+ONLY_LOOPS_HOLD = [{
+    "id": "only-loops-hold", "link_protocols": [p for p in PROTOCOLS if p != LOOP_PROTOCOL],
+    "messages": ["put", "delete"], "flows": ["egress"],
+    "overwrite": {"congestion_control": "drop"}}]
+# A reader that does not read for a while (starved of CPU, stopped) loses what its link's
+# buffers cannot hold. An observer's (the recorder's, a tool's) TCP links get a fixed 4 MiB
+# receive buffer (the kernel caps it at net.core.rmem_max and doubles it) instead of the
+# kernel's tuning, which keeps a slow reader's buffer small: a longer stall before a loss.
+OBSERVER_LINK = {"transport/link/tcp/so_rcvbuf": 4 << 20}
 # zenoh's threads. By default a process runs up to five tokio runtimes (rx with 2 worker
 # threads, tx, app, acc, net), and a message crosses threads between them: a wake-up each,
 # costly on two CPUs. LEAN_RUNTIME hands rx, acc and net over to the app runtime (one worker):
@@ -129,7 +98,7 @@ def make_config(mode: str = "client", connect: Sequence[str] = (),
                 listen: Sequence[str] = (), *, multicast_scouting: bool = False,
                 gossip: bool = False, user: str | None = None, password: str | None = None,
                 timestamping: bool | None = None, exit_on_failure: bool | None = None,
-                connect_timeout_ms: int | None = None, observer: str | None = None,
+                connect_timeout_ms: int | None = None, observer: bool = False,
                 extra: dict[str, Any] | None = None) -> zenoh.Config:
     """A zenoh.Config for this project.
 
@@ -142,8 +111,9 @@ def make_config(mode: str = "client", connect: Sequence[str] = (),
       default, on for routers only).
     - `exit_on_failure`/`connect_timeout_ms`: fail `zenoh.open` when the connect endpoints are
       unreachable (a client does by default, at once; a peer keeps retrying unless set).
-    - `observer`: the session's observer role (keys.OBSERVER_ROLES): it opens with a zid of
-      the role's slots and no session of the project ever waits for it (OBSERVER_SLOTS).
+    - `observer`: a session that watches and steers but runs no loop (keys.OBSERVER_ROLES):
+      its TCP links get a larger receive buffer (OBSERVER_LINK). A router or a peer sends
+      DROP on every link but the loop's unix sockets (ONLY_LOOPS_HOLD).
     - `extra`: any other config path -> value (JSON-serialisable), e.g.
       {"transport/link/tx/lease": 500}.
     """
@@ -174,9 +144,8 @@ def make_config(mode: str = "client", connect: Sequence[str] = (),
         put("connect/exit_on_failure", bool(exit_on_failure))
     if connect_timeout_ms is not None:
         put("connect/timeout_ms", int(connect_timeout_ms))
-    if observer is not None:
-        put("id", observer_zid(observer, 0))
-    put("qos/network", OBSERVERS_NEVER_BLOCK)
+    if mode != "client":  # it sends to others: only the loop's links may hold it
+        put("qos/network", ONLY_LOOPS_HOLD)
     for path, value in {**LINK_CONFIG, **(OBSERVER_LINK if observer else {}),
                         **(extra or {})}.items():
         put(path, value)
@@ -205,47 +174,16 @@ def open_session(config: zenoh.Config) -> Iterator[zenoh.Session]:
     """Open a session and close it on every exit path (exceptions included).
 
     Raises SessionError when zenoh cannot open it (e.g. a client whose router is unreachable:
-    zenoh fails at once with "Unable to connect to any of [...]"). An observer's client
-    session (make_config's `observer`) takes the first of its role's zids that is free.
+    zenoh fails at once with "Unable to connect to any of [...]").
     """
-    observer = observer_of(json.loads(config.get_json("id")) or "")
     try:
-        if observer is not None and json.loads(config.get_json("mode")) == "client":
-            session = _open_observer(config, observer[0])
-        else:
-            session = zenoh.open(config)
+        session = zenoh.open(config)
     except zenoh.ZError as e:
-        where = _describe(config)
-        tried = "" if observer is None else \
-            f"; as {observer[0]}, none of its {OBSERVER_SLOTS} zids accepted: all taken, " \
-            "or nothing listening"
-        raise SessionError(f"cannot open the zenoh session ({where}{tried}): {e}") from e
+        raise SessionError(f"cannot open the zenoh session ({_describe(config)}): {e}") from e
     try:
         yield session
     finally:
         session.close()
-
-
-def _open_observer(config: zenoh.Config, role: str) -> zenoh.Session:
-    """zenoh.open with the first of `role`'s zids the router accepts. One attempt per zid (a
-    zid already connected is refused at once; with a connect timeout zenoh would retry that
-    zid until it ran out), the slots tried again in turn for as long as the config's connect
-    timeout allows; raises the last refusal. It changes `config` (its id, and a connect
-    timeout of 0): build a new one for another session (zenoh.Config cannot be copied)."""
-    timeout_ms = json.loads(config.get_json("connect/timeout_ms"))
-    patience_s = timeout_ms / 1000 if isinstance(timeout_ms, int) and timeout_ms > 0 else 0.0
-    deadline = time.monotonic() + patience_s
-    config.insert_json5("connect/timeout_ms", "0")
-    while True:
-        for slot in range(OBSERVER_SLOTS):
-            config.insert_json5("id", json.dumps(observer_zid(role, slot)))
-            try:
-                return zenoh.open(config)
-            except zenoh.ZError as e:
-                refused = e
-        if time.monotonic() >= deadline:
-            raise refused
-        time.sleep(RETRY_S)
 
 
 def _describe(config: zenoh.Config) -> str:
@@ -442,5 +380,5 @@ def config_from_args(args: argparse.Namespace, role: str | None = None, **kwargs
         kwargs = {**peer, **kwargs, "extra": {**peer["extra"], **kwargs.get("extra", {})}}
     if args.tls_ca is not None:
         kwargs["extra"] = {**kwargs.get("extra", {}), **tls_options(root_ca=args.tls_ca)}
-    kwargs.setdefault("observer", observer_role(role))
+    kwargs.setdefault("observer", role in OBSERVER_ROLES)
     return make_config(mode, connect, args.listen or [], **kwargs)

@@ -162,13 +162,16 @@ subscribers receive through the stream's channel: `ring` keeps only the newest `
 Reliability is Zenoh's default (reliable). Receive with a blocking `recv()` on the loop thread;
 do not busy-poll `try_recv()`.
 
-Observers never hold the bus. The sessions of the roles that run no loop (recorder, operator,
-monitor, injector) open with a zid of their role (`session.observer_zid`: 16 slots per role,
-the first free one taken), and every session configured by `session.make_config` (the
-router's, the mesh peers') sends to those zids as DROP, whatever the stream's congestion
-control: a BLOCK message would make the router wait for an observer that stopped reading,
-and every loop's messages with it. An observer that falls behind loses messages (the
-recorder counts them as sequence gaps); the loops never wait for it.
+Only the loop holds the bus. The loop's processes on the router's host (emulator, servo_comm,
+force_acq, kinematics) connect to it over a unix socket (`unixsock-stream/...`) in a directory
+only the user who launched the system may open; everything else (the recorder, `handarm ctl`,
+a monitor, any tool, any login) connects over TCP or TLS. The router (and a mesh peer) sends on
+every link but those unix sockets as DROP, whatever the stream's congestion control: a BLOCK
+message would make the router wait for a reader that stopped reading, and every loop's messages
+with it. A reader over the network that falls behind loses messages (sequence gaps: count
+them); the loop never waits for it. A loop process reached over the network (another host) is
+sent DROP too: the controllers' commands are repeated until they take (an estop every 100 ms,
+a reset every 50 ms).
 """
 
 CONTROLLERS = """\

@@ -152,7 +152,8 @@ def run_floor(system: System, cfg: config.Config, rates: dict[str, dict[str, flo
         for role in replica.ROLES:
             priority = capture_priority(cfg.realtime.priority) if role == "recorder" else \
                 cfg.realtime.priority
-            args = ["replica", role, "--traffic", str(traffic), "--connect", system.endpoint,
+            endpoint = system.endpoint if role == "recorder" else system.loop_endpoint
+            args = ["replica", role, "--traffic", str(traffic), "--connect", endpoint,
                     "--deployment", DEPLOYMENT, "--receive", receive, "--tick-s",
                     repr(cfg.emulator.tick_s), "--realtime", str(priority)]
             if system.mesh_dir is not None:  # peers as the system's are, on sockets of start 0
@@ -192,7 +193,7 @@ def _check_alive(procs: dict[str, Process]) -> None:
 
 def _wait_up(endpoint: str, procs: dict[str, Process]) -> None:
     with session.open_session(session.make_config("client", [endpoint],
-                                                  observer="monitor")) as zs:
+                                                  observer=True)) as zs:
         op = Operator(zs, DEPLOYMENT, "bench")
         try:
             op.wait(lambda o: set(procs) <= o.alive, START_TIMEOUT_S, "every replica's token",

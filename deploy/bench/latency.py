@@ -69,7 +69,7 @@ def measure(rate: float, duration: float, config_path: Path | None, overrides: l
         if progress:
             print(f"baseline: a pure relay over the same hops for {duration:g} s",
                   flush=True)
-        b = relay.run(system.endpoint, out / "baseline", rate, duration,
+        b = relay.run(system.loop_endpoint, out / "baseline", rate, duration,
                          cfg.emulator.tick_s, NICE, system.mesh_dir, cfg.realtime.priority)
         return {"baseline": {**percentiles_us(b.samples["end_to_end"]),
                              "hops": {h: percentiles_us(b.samples[h]) for h in HOPS},

@@ -9,9 +9,10 @@ observer) records the deployment. Two runs, `--duration` s each:
 2. observer stopped: the recorder is SIGSTOPped for the run, then let go on.
 
 Per run: the stamps' latency (put to reception) p50/p99/max, stamps lost, p99 against the
-baseline's, and what the recorder received of what was sent. Without the observers' rule
-(protocol/session.py, OBSERVERS_NEVER_BLOCK) the router waited for the stopped recorder on
-every BLOCK message: 5 s without a stamp, then it closed the recorder's link.
+baseline's, and what the recorder received of what was sent. Without the rule that only the
+loop's unix socket links may hold the router (protocol/session.py, ONLY_LOOPS_HOLD) the router
+waited for the stopped recorder on every BLOCK message: 5 s without a stamp, then it closed
+the recorder's link.
 
 Timings are measured, never asserted; these machines are shared: compare figures of one
 invocation, not across invocations.

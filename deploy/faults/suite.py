@@ -102,7 +102,7 @@ class FaultRun:
                      "password": password or credentials.password(users, role)}
         zc = session.make_config("client", [self.system.endpoint], **login,
                                  connect_timeout_ms=2000,
-                                 observer=session.observer_role(role))
+                                 observer=role in keys.OBSERVER_ROLES)
         with session.open_session(zc) as zs:
             yield zs
 

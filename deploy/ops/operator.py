@@ -30,7 +30,7 @@ def client_config(endpoint: str, users: Path | None, tls_ca: Path | None,
     `role` on a secured bus, trusting `tls_ca` on TLS links."""
     login: dict[str, Any] = {} if users is None else {
         "user": role, "password": credentials.password(users, role)}
-    return session.make_config("client", [endpoint], **login, observer=role,
+    return session.make_config("client", [endpoint], **login, observer=True,
                                extra=None if tls_ca is None else session.tls_options(
                                    root_ca=tls_ca))
 

@@ -61,6 +61,7 @@ NICE = {"recorder": -10, "emulator": -10, "servo_comm": -10, "kinematics": -10,
 # SIGTERM to SIGABRT: the recorder first writes what it still holds (a backlog on a busy machine)
 STOP_TIMEOUT_S = {"recorder": 60.0}
 MAX_SOCKET_PATH = 107  # sun_path: 108 bytes with the final NUL
+ROUTER_SOCKET = "router.sock"  # the router's loop socket, in the bus's socket directory
 START_TIMEOUT_S = 90.0  # imports and numba's cache: 2-5 s each, much more on a busy machine
 RUNNING_TIMEOUT_S = 30.0
 
@@ -107,9 +108,16 @@ class System:
     # time.monotonic_ns() at the mark and at the stop: the control cycles the latency counts
     # (a cycle's origin_ns is its controller state's sampling time on that clock)
     cycles_ns: tuple[int, int] = (0, 0)
-    mesh_dir: Path | None = None  # the peers' unix sockets (a 0700 directory) while running
+    # the router's loop socket and the peers' (a 0700 directory) while running
+    socket_dir: Path | None = None
+    loop_endpoint: str = ""  # where this host's loop processes connect: the router's socket
     starts: dict[str, int] = field(default_factory=dict)  # how often each peer started
     sockets: dict[str, Path] = field(default_factory=dict)  # each peer's current socket
+
+    @property
+    def mesh_dir(self) -> Path | None:
+        """The mesh peers' socket directory (bus.mesh), None without the mesh."""
+        return self.socket_dir if self.mesh else None
 
     @property
     def recording(self) -> Path:
@@ -176,9 +184,10 @@ class System:
         connect = ["--connect", self.endpoint, *secured, *trust]
         # a process on another host reaches the router at the host's veth address
         remote = {name: f"tcp/{h.router_ip}:{port}" for name, h in self.hosts.items()}
-        listen = [a for e in (self.endpoint, *remote.values()) for a in ("--listen", e)]
-        if self.mesh:
-            self.mesh_dir = mesh_directory()
+        self.socket_dir = socket_directory()
+        self.loop_endpoint = f"{session.LOOP_PROTOCOL}/{self.socket_dir / ROUTER_SOCKET}"
+        listen = [a for e in (self.endpoint, self.loop_endpoint, *remote.values())
+                  for a in ("--listen", e)]
         self._start("router", ["router", *listen, *secured, *router,
                                *(["--deployment", deployment] if secured else []),
                                *(["--mesh"] if self.mesh else []),
@@ -189,10 +198,9 @@ class System:
         if self.record:
             self._start("recorder", ["record", "--out", str(self.recording), *connect,
                                      *self.config_args])
-        for name in roles:
+        for name in roles:  # the loop: over the router's unix socket, or from another host
             args = ["emulator"] if name == "emulator" else ["board", name]
-            here = connect if name not in remote else ["--connect", remote[name], *secured,
-                                                        *trust]
+            here = ["--connect", remote.get(name, self.loop_endpoint), *secured, *trust]
             self._start(name, [*args, *here, *self.config_args])
         self._write_pids()
 
@@ -283,9 +291,9 @@ class System:
                 if p is not None and name not in self.exit_codes and name not in keep:
                     self.exit_codes[name] = p.stop(STOP_TIMEOUT_S.get(name, 5.0))
         finally:
-            if self.mesh_dir is not None and not keep:
-                shutil.rmtree(self.mesh_dir)
-                self.mesh_dir = None
+            if self.socket_dir is not None and not keep:
+                shutil.rmtree(self.socket_dir)
+                self.socket_dir = None
         return self.exit_codes
 
 
@@ -448,17 +456,17 @@ def compile_kernels(cfg: config.Config, log: logging.Logger) -> None:
     log.info("kernels ready in %.1f s", time.monotonic() - started)
 
 
-def mesh_directory() -> Path:
-    """A fresh directory for the peers' unix sockets, mode 0700: only this user's processes
-    can link to them (the same boundary as the credentials file's 0600); a socket's path
-    must fit the kernel's 108 bytes."""
+def socket_directory() -> Path:
+    """A fresh directory for the router's loop socket and the mesh peers' unix sockets, mode
+    0700: only this user's processes can link there (the same boundary as the credentials
+    file's 0600); a socket's path must fit the kernel's 108 bytes."""
     path = Path(tempfile.mkdtemp(prefix="handarm-bus-"))
     longest = len(f"{session.peer_socket(path, 'servo_comm', 999)}.lock")  # zenoh's lock file
     if longest > MAX_SOCKET_PATH:
         path.rmdir()
-        raise LaunchError(f"the mesh's socket directory {path} is too long for a unix socket "
+        raise LaunchError(f"the bus's socket directory {path} is too long for a unix socket "
                           f"({longest} > {MAX_SOCKET_PATH} bytes): set TMPDIR to a shorter "
-                          "directory, or --set bus.mesh=false")
+                          "directory")
     return path
 
 

@@ -22,13 +22,14 @@ from typing import Any
 
 import msgpack
 import numpy as np
+import zenoh
 from test_launch import CI  # tests/bus is on the path
 
 from handarm.cli import main
 from handarm.deploy.ops.operator import Operator
 from handarm.deploy.record import reader
 from handarm.kinematics import models
-from handarm.protocol import codec, keys, session
+from handarm.protocol import codec, credentials, keys, session
 from handarm.protocol import messages as msg
 from handarm.supervisor.board_params import KinematicsParams
 from handarm.supervisor.task import Task, to_toml
@@ -86,11 +87,11 @@ class Launched:
 
 
 @contextlib.contextmanager
-def running_hold(run: Path) -> Iterator[Launched]:
-    """`handarm launch --scenario hold` into `run`, RUNNING; on leaving, Ctrl-C (which ends an
-    interactive run normally) and its end, which must be a clean exit."""
+def running_hold(run: Path, *options: str) -> Iterator[Launched]:
+    """`handarm launch --scenario hold OPTIONS` into `run`, RUNNING; on leaving, Ctrl-C (which
+    ends an interactive run normally) and its end, which must be a clean exit."""
     proc = subprocess.Popen([*HANDARM, "launch", "--scenario", "hold", "--out", str(run),
-                             "--json", "--no-plots", *CI],
+                             "--json", "--no-plots", *options, *CI],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     launched = Launched(proc)
     try:
@@ -411,3 +412,45 @@ def test_replayed_and_older_commands_are_refused_and_malformed_inputs_counted(
             op.close()
     holds = launched.summary["safe_holds"]
     assert len(holds) == 2 and all("estop" in h for h in holds), holds
+
+
+STALL_S = 20.0
+
+
+def test_a_stalled_reader_of_any_login_never_holds_the_loop(tmp_path: Path) -> None:
+    """A session logged in as `monitor` (the listen-only role), opened as any third-party tool
+    would (zenoh's defaults, nothing of this project's), subscribes to everything a monitor
+    may read and never reads it for 20 s: the router sends to it as DROP (it is not on the
+    loop's unix socket), so the loop never waits for it: the system stays RUNNING, and the
+    Puma's set-points keep coming one per period."""
+    run = tmp_path / "run"
+    users = tmp_path / "users"
+    with running_hold(run, "--secure", "--users", str(users)) as launched:
+        conf = zenoh.Config()
+        for path, value in (("mode", "client"), ("connect/endpoints", [launched.endpoint]),
+                            ("scouting/multicast/enabled", False),
+                            ("transport/auth/usrpwd/user", "monitor"),
+                            ("transport/auth/usrpwd/password",
+                             credentials.password(users, "monitor"))):
+            conf.insert_json5(path, json.dumps(value))
+        with session.open_session(conf) as zs:
+            stalled = [zs.declare_subscriber(k, zenoh.handlers.FifoChannel(1))
+                       for k in keys.subscriptions("default", "monitor")]
+            t0 = time.monotonic_ns()
+            time.sleep(STALL_S)  # never read
+            t1 = time.monotonic_ns()
+            assert ctl(run, "status")["mode"] == "RUNNING"
+            for sub in stalled:
+                sub.undeclare()
+    assert launched.summary["safe_holds"] == []
+    states = sorted((m for topic, _, m in reader.messages(run / "recording.mcap")
+                     if topic.endswith("/ctrl/puma/state") and reader.has_header(m)
+                     and t0 <= m["t_ns"] <= t1), key=lambda m: m["tick"])
+    period = round(0.004 / DT)
+    assert len(states) >= 0.9 * STALL_S / (period * DT), len(states)
+    # the ticks between the states where the applied set-point changed: one set-point each
+    # period; the most it waited for one
+    changed = [m["tick"] for a, m in itertools.pairwise(states)
+               if m["setpoint_seq"] != a["setpoint_seq"]]
+    longest = max(b - a for a, b in itertools.pairwise(changed))
+    assert longest <= 2 * period, f"a set-point gap of {longest} ticks"

@@ -20,7 +20,7 @@ import zenoh
 from test_launch import CI, assert_every_setpoint_applied  # tests/bus is on the path
 from test_secure_bus import Counter
 
-from handarm.deploy.system.launch import LaunchError, mesh_directory
+from handarm.deploy.system.launch import LaunchError, socket_directory
 from handarm.deploy.system.processes import Process
 from handarm.protocol import credentials, session
 from handarm.runtime.net import free_port, wait_listening
@@ -33,7 +33,7 @@ N = 50
 @pytest.fixture()
 def mesh(tmp_path: Path) -> Iterator[tuple[str, Path, Path, Process]]:
     users = credentials.ensure(tmp_path / "cfg" / "users")
-    sockets = mesh_directory()
+    sockets = socket_directory()
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     router = Process(["router", "--listen", endpoint, "--users", str(users), "--deployment",
@@ -67,7 +67,7 @@ def _parser() -> argparse.ArgumentParser:
 
 def test_the_socket_directory_is_private_and_its_length_checked(
         monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
-    d = mesh_directory()
+    d = socket_directory()
     try:
         assert stat.S_IMODE(d.stat().st_mode) == 0o700
     finally:
@@ -77,7 +77,7 @@ def test_the_socket_directory_is_private_and_its_length_checked(
     monkeypatch.setenv("TMPDIR", str(deep))
     monkeypatch.setattr("tempfile.tempdir", None)  # gettempdir() reads TMPDIR again
     with pytest.raises(LaunchError, match="too long for a unix socket"):
-        mesh_directory()
+        socket_directory()
     assert list(deep.iterdir()) == []  # nothing left behind
 
 

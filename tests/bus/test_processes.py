@@ -89,7 +89,7 @@ def test_servo_comm_refuses_controllers_on_another_set_point_period(tmp_path: Pa
         procs.append(Process(["board", "servo_comm", "--connect", endpoint, *alone],
                              tmp_path / "servo_comm.log"))
         with session.open_session(session.make_config("client", [endpoint],
-                                                      observer="monitor")) as zs:
+                                                      observer=True)) as zs:
             op = Operator(zs, "default", "pytest")
             try:
                 op.wait(lambda o: o.mode() == "SAFE_HOLD", 90.0, "a safe hold",

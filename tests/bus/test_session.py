@@ -125,40 +125,6 @@ def test_a_client_with_nobody_listening_fails_at_once() -> None:
     assert isinstance(info.value.__cause__, zenoh.ZError)
 
 
-def test_observers_of_one_role_take_free_slots(router: str) -> None:
-    def zid(session: zenoh.Session) -> str:
-        return str(session.info.zid())
-
-    def operator() -> Any:
-        return zs.open_session(zs.make_config("client", [router], observer="operator"))
-
-    with operator() as a, operator() as b, zs.open_session(
-            zs.make_config("client", [router], observer="recorder")) as c:
-        assert [zid(a), zid(b), zid(c)] == [zs.observer_zid("operator", 0),
-                                            zs.observer_zid("operator", 1),
-                                            zs.observer_zid("recorder", 0)]
-    with operator() as d:  # a slot is free again once its session closed
-        assert zid(d) == zs.observer_zid("operator", 0)
-    nobody = f"tcp/127.0.0.1:{free_port()}"
-    t0 = time.monotonic()
-    with pytest.raises(zs.SessionError, match=r"as operator, none of its 16 zids accepted: "
-                       r"all taken, or nothing listening\): Unable to connect"), \
-            zs.open_session(zs.make_config("client", [nobody], observer="operator")):
-        pass
-    assert time.monotonic() - t0 < 5.0
-    # with a connect timeout, the slots are tried in turn until it runs out (a taken zid
-    # would make zenoh retry that one zid for the whole timeout)
-    with operator() as a, zs.open_session(zs.make_config(
-            "client", [router], observer="operator", connect_timeout_ms=2000)) as b:
-        assert zid(b) == zs.observer_zid("operator", 1)
-    t0 = time.monotonic()
-    with pytest.raises(zs.SessionError, match="none of its 16 zids accepted"), \
-            zs.open_session(zs.make_config("client", [nobody], observer="operator",
-                                           connect_timeout_ms=1000)):
-        pass
-    assert 1.0 <= time.monotonic() - t0 < 6.0
-
-
 def test_a_peer_fails_too_when_asked_to() -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     cfg = zs.make_config("peer", connect=[endpoint], listen=["tcp/127.0.0.1:0"],
