@@ -192,7 +192,8 @@ class System:
                                *(["--deployment", deployment] if secured else []),
                                *(["--mesh"] if self.mesh else []),
                                "--realtime", str(self.realtime.priority),
-                               *(["--realtime-required"] if self.realtime.required else [])])
+                               *(["--realtime-required"] if self.realtime.required else []),
+                               *self.config_args])
         wait_listening(port, START_TIMEOUT_S)
         self.check()
         if self.record:

@@ -6,7 +6,9 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from handarm.protocol import acl, credentials, session
+from handarm import config
+from handarm.config import add_config_options
+from handarm.protocol import acl, credentials, input_status, rate_limits, session
 from handarm.runtime import log, realtime
 from handarm.runtime.signals import StopFlag
 
@@ -35,6 +37,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="a refused --realtime is an error (default: a warning)")
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING"),
                    help="the least severe log record written")
+    add_config_options(p)  # the system's rates: each network writer's ceilings
     p.set_defaults(func=cmd_router)
 
 
@@ -43,6 +46,15 @@ def secure(users: Path, deployment: str) -> dict[str, Any]:
     credentials.read(users)  # CredentialsError: mode, format, roles
     return {"transport/auth/usrpwd/dictionary_file": str(users.resolve()),
             "access_control": acl.access_control(deployment)}
+
+
+def rates(cfg: config.Config) -> rate_limits.Rates:
+    """The system's own rates, which bound what a network writer may send."""
+    return rate_limits.Rates(
+        loop_hz=max(cfg.supervisor.kinematics.rate_hz, 1.0 / cfg.emulator.setpoint_period_s),
+        status_hz=max(cfg.emulator.status_hz, cfg.supervisor.servo_comm.status_hz,
+                      1.0 / input_status.MIN_GAP_S),
+        heartbeat_hz=cfg.bus.heartbeat_hz)
 
 
 def listen_endpoints(args: argparse.Namespace) -> list[str]:
@@ -65,8 +77,10 @@ def listen_endpoints(args: argparse.Namespace) -> list[str]:
 def cmd_router(args: argparse.Namespace) -> int:
     listen = listen_endpoints(args)
     deployment = args.deployment or "default"
+    cfg = config.load(args.config, args.overrides)
     extra = {**({} if args.users is None else secure(args.users, deployment)),
-             **session.tls_options(certificate=args.tls_cert, private_key=args.tls_key)}
+             **session.tls_options(certificate=args.tls_cert, private_key=args.tls_key),
+             "downsampling": rate_limits.downsampling(rates(cfg))}
     realtime.check_priority(args.realtime)
     logger = log.setup("router", args.log_level)
     stop = StopFlag().install()
@@ -79,6 +93,9 @@ def cmd_router(args: argparse.Namespace) -> int:
                     f"; secured: users of {args.users}, access control of deployment "
                     f"{deployment}, default deny", "" if args.tls_cert is None else
                     f"; TLS certificate {args.tls_cert}")
+        logger.info("network writers bounded: each loop input at %g x its rate (%g Hz at the "
+                    "loop's rate) per session", rate_limits.CEILING,
+                    rate_limits.CEILING * rates(cfg).loop_hz)
         realtime.promote(args.realtime, logger, args.realtime_required)
         while not stop.wait(0.2):
             pass

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import itertools
 import os
+import shutil
 import uuid
 import warnings
 from collections.abc import Iterator
@@ -26,7 +27,9 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from handarm.deploy.system.launch import ROUTER_SOCKET, socket_directory
 from handarm.deploy.system.processes import Process
+from handarm.protocol import session
 from handarm.runtime.net import free_port, wait_listening
 from handarm.servo_emulator.lockstep import (
     START_TIMEOUT_S,
@@ -41,11 +44,16 @@ from handarm.servo_emulator.lockstep import (
 
 @pytest.fixture(scope="module")
 def router(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
-    """A `handarm router` process on a fresh port (one per test module); yields its endpoint."""
+    """A `handarm router` process (one per test module) on a fresh port and on a unix socket;
+    yields the socket's endpoint: the tests' clients stand in for the loop, which links over
+    it as a launch's does (session.ONLY_LOOPS_HOLD; a network client is sent DROP and bounded
+    by rate_limits)."""
     port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
+    sockets = socket_directory()
+    endpoint = f"{session.LOOP_PROTOCOL}/{sockets / ROUTER_SOCKET}"
     logs = tmp_path_factory.mktemp("router")
-    proc = Process(["router", "--listen", endpoint], logs / "router.log")
+    proc = Process(["router", "--listen", f"tcp/127.0.0.1:{port}", "--listen", endpoint],
+                   logs / "router.log")
     try:
         try:
             wait_listening(port, START_TIMEOUT_S)
@@ -55,6 +63,7 @@ def router(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     finally:
         running = proc.alive()
         code = proc.stop()
+        shutil.rmtree(sockets, ignore_errors=True)
     if running and code != 0:
         warn_unclean_stop(proc, code)
 

@@ -29,7 +29,7 @@ from handarm.cli import main
 from handarm.deploy.ops.operator import Operator
 from handarm.deploy.record import reader
 from handarm.kinematics import models
-from handarm.protocol import codec, credentials, keys, session
+from handarm.protocol import codec, credentials, keys, rate_limits, session
 from handarm.protocol import messages as msg
 from handarm.supervisor.board_params import KinematicsParams
 from handarm.supervisor.task import Task, to_toml
@@ -415,25 +415,70 @@ def test_replayed_and_older_commands_are_refused_and_malformed_inputs_counted(
 
 
 STALL_S = 20.0
+FLOOD_S = 5.0
 
 
-def test_a_stalled_reader_of_any_login_never_holds_the_loop(tmp_path: Path) -> None:
-    """A session logged in as `monitor` (the listen-only role), opened as any third-party tool
-    would (zenoh's defaults, nothing of this project's), subscribes to everything a monitor
-    may read and never reads it for 20 s: the router sends to it as DROP (it is not on the
-    loop's unix socket), so the loop never waits for it: the system stays RUNNING, and the
-    Puma's set-points keep coming one per period."""
+def _puma_refused(run: Path) -> int:
+    """The Puma controller's refused set-points (stale and foreign), from `ctl status`'s
+    newest ControllerStatus as the operator sees it."""
+    with session.open_session(session.make_config(
+            "client", [json.loads((run / "launch.json").read_text())["endpoint"]],
+            user="operator", password=credentials.password(
+                Path(json.loads((run / "launch.json").read_text())["users"]), "operator"))) \
+            as zs:
+        op = Operator(zs, "default", sender="operator/pytest")
+        try:
+            op.wait(lambda o: "puma" in o.controllers, 3.0, "the Puma's status")
+            time.sleep(0.2)  # the newest of them
+            with op.lock:
+                m = op.controllers["puma"]
+            return int(m["rejected_stale"] + m["rejected_foreign"])
+        finally:
+            op.close()
+
+
+def _plain_session(endpoint: str, users: Path, role: str) -> zenoh.Config:
+    """A client logged in as `role`, configured as any third-party tool would be: zenoh's
+    defaults, nothing of this project's."""
+    conf = zenoh.Config()
+    for path, value in (("mode", "client"), ("connect/endpoints", [endpoint]),
+                        ("scouting/multicast/enabled", False),
+                        ("transport/auth/usrpwd/user", role),
+                        ("transport/auth/usrpwd/password", credentials.password(users, role))):
+        conf.insert_json5(path, json.dumps(value))
+    return conf
+
+
+def _flood(endpoint: str, users: Path, seconds: float, hz: float) -> int:
+    """With servo_comm's login, servo_comm's own newest Puma set-point again and again (each
+    stale) at `hz` for `seconds`; how many were sent."""
+    key = keys.key("default", keys.CTRL_SETPOINT, "puma")
+    with session.open_session(_plain_session(endpoint, users, "recorder")) as rec:
+        sub = rec.declare_subscriber(key, zenoh.handlers.RingChannel(1))  # servo_comm's
+        payload = sub.recv().payload.to_bytes()  # own may not read its set-points
+    with session.open_session(_plain_session(endpoint, users, "servo_comm")) as zs:
+        pub = zs.declare_publisher(key)
+        sent, t0 = 0, time.monotonic()
+        while (t := time.monotonic() - t0) < seconds:
+            for _ in range(max(0, int(t * hz) - sent)):
+                pub.put(payload)
+                sent += 1
+            time.sleep(0.001)
+        return sent
+
+
+def test_no_login_can_hold_the_loop_by_not_reading_or_flood_it(tmp_path: Path) -> None:
+    """A session logged in as `monitor` (the listen-only role), opened as a third-party tool
+    would be, subscribes to everything a monitor may read and never reads it for 20 s: the
+    router sends to it as DROP (it is not on the loop's unix socket), so the loop never waits
+    for it: the system stays RUNNING, and the Puma's set-points keep coming one per period.
+    Then, with servo_comm's login, a flood of 10x the set-point rate of stale set-points on
+    ctrl/puma/setpoint: the router lets through at most its ceiling per network writer
+    (protocol/rate_limits.py), the controller refuses those, and the system stays RUNNING."""
     run = tmp_path / "run"
     users = tmp_path / "users"
     with running_hold(run, "--secure", "--users", str(users)) as launched:
-        conf = zenoh.Config()
-        for path, value in (("mode", "client"), ("connect/endpoints", [launched.endpoint]),
-                            ("scouting/multicast/enabled", False),
-                            ("transport/auth/usrpwd/user", "monitor"),
-                            ("transport/auth/usrpwd/password",
-                             credentials.password(users, "monitor"))):
-            conf.insert_json5(path, json.dumps(value))
-        with session.open_session(conf) as zs:
+        with session.open_session(_plain_session(launched.endpoint, users, "monitor")) as zs:
             stalled = [zs.declare_subscriber(k, zenoh.handlers.FifoChannel(1))
                        for k in keys.subscriptions("default", "monitor")]
             t0 = time.monotonic_ns()
@@ -442,7 +487,16 @@ def test_a_stalled_reader_of_any_login_never_holds_the_loop(tmp_path: Path) -> N
             assert ctl(run, "status")["mode"] == "RUNNING"
             for sub in stalled:
                 sub.undeclare()
+        rate = 1.0 / (EVERY * DT)  # the set-points' own rate
+        before = _puma_refused(run)
+        sent = _flood(launched.endpoint, users, FLOOD_S, 10 * rate)
+        time.sleep(0.5)
+        refused = _puma_refused(run) - before
+        assert ctl(run, "status")["mode"] == "RUNNING"
     assert launched.summary["safe_holds"] == []
+    ceiling = rate_limits.CEILING * rate * FLOOD_S
+    assert sent >= 5 * rate * FLOOD_S, sent  # a flood it was (at least 5x)
+    assert 0 < refused <= 1.1 * ceiling, (sent, refused, ceiling)
     states = sorted((m for topic, _, m in reader.messages(run / "recording.mcap")
                      if topic.endswith("/ctrl/puma/state") and reader.has_header(m)
                      and t0 <= m["t_ns"] <= t1), key=lambda m: m["tick"])
