@@ -75,6 +75,7 @@ class Model:
     tip_tool: np.ndarray  # (K, 4, 4)
     qlim: np.ndarray  # (2, n) rad
     qdot_max: np.ndarray  # (n,) rad/s
+    qddot_max: np.ndarray  # (n,) rad/s^2, the drives' acceleration capability
     q0: np.ndarray  # (n,) start posture
     threshold: np.ndarray  # (2, n) eq. 20 thresholds
     arm: np.ndarray
@@ -83,6 +84,9 @@ class Model:
     kind: TaskKind
     layout: TaskLayout
     task_names: tuple[str, ...]
+    # The arm's wrist joints (Puma joints 4-6), which the wrist-in-hand partition counts with
+    # the hand (solver_params.PARTITIONS); empty where the arm has no wrist of its own.
+    wrist: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     ancestor: np.ndarray = field(init=False)
     alpha_trig: np.ndarray = field(init=False)  # (2, n) cos, sin of the DH alphas
 
@@ -94,6 +98,7 @@ class Model:
             "pre": (self.pre.shape, (n, 4, 4)),
             "qlim": (self.qlim.shape, (2, n)),
             "qdot_max": (self.qdot_max.shape, (n,)),
+            "qddot_max": (self.qddot_max.shape, (n,)),
             "q0": (self.q0.shape, (n,)),
             "threshold": (self.threshold.shape, (2, n)),
         }
@@ -108,16 +113,21 @@ class Model:
                 and np.all(self.threshold[1] <= self.qlim[1])):
             raise ValueError(f"model {self.name}: need qlim low <= threshold low < high "
                              "<= qlim high")
+        if not (np.all(self.qdot_max > 0) and np.all(self.qddot_max > 0)):
+            raise ValueError(f"model {self.name}: velocity and acceleration limits must be > 0")
+        if not set(np.asarray(self.wrist).tolist()) <= set(np.asarray(self.arm).tolist()):
+            raise ValueError(f"model {self.name}: the wrist joints must be arm joints")
         if np.any(self.q0 < self.qlim[0]) or np.any(self.q0 > self.qlim[1]):
             raise ValueError(f"model {self.name}: start posture q0 outside the joint limits")
         if len(self.task_names) != self.layout.dim:
             raise ValueError(f"model {self.name}: {len(self.task_names)} task names for "
                              f"{self.layout.dim} task rows")
         object.__setattr__(self, "ancestor", tree.ancestors(self.parent, self.tip_parent))
-        for name in ("dh", "pre", "tip_tool", "qlim", "qdot_max", "q0", "threshold"):
+        for name in ("dh", "pre", "tip_tool", "qlim", "qdot_max", "qddot_max", "q0",
+                     "threshold"):
             object.__setattr__(self, name, _frozen(getattr(self, name)))
         object.__setattr__(self, "alpha_trig", _frozen(tree.alpha_trig(self.dh)))
-        for name in ("parent", "tip_parent", "arm", "finger"):
+        for name in ("parent", "tip_parent", "arm", "finger", "wrist"):
             object.__setattr__(self, name, _frozen(getattr(self, name), np.int64))
         object.__setattr__(self, "fingers", tuple(_frozen(f, np.int64) for f in self.fingers))
         self.ancestor.setflags(write=False)

@@ -35,6 +35,10 @@ class JointTable:
     qlim: tuple[tuple[float, float], ...]  # rad
     qdot_max: tuple[float, ...]  # rad/s
     q0: tuple[float, ...]
+    # rad/s^2: the acceleration each joint's drive can give (torque limit over inertia, less
+    # the worst gravity torque where the data holds one); what the dynamic alpha rule
+    # (gains.capability_first) spreads the handover over
+    qddot_max: tuple[float, ...]
     threshold: tuple[tuple[float, float], ...] | None = None  # eq. 20; None = the limits
 
 
@@ -48,6 +52,7 @@ class TreeBuilder:
     pre: list[np.ndarray] = field(default_factory=list)
     qlim: list[tuple[float, float]] = field(default_factory=list)
     qdot_max: list[float] = field(default_factory=list)
+    qddot_max: list[float] = field(default_factory=list)
     q0: list[float] = field(default_factory=list)
     threshold: list[tuple[float, float]] = field(default_factory=list)
     tip_parent: list[int] = field(default_factory=list)
@@ -65,6 +70,7 @@ class TreeBuilder:
             self.pre.append(np.eye(4) if i > 0 or mount is None else np.asarray(mount, float))
             self.qlim.append(table.qlim[i])
             self.qdot_max.append(table.qdot_max[i])
+            self.qddot_max.append(table.qddot_max[i])
             self.q0.append(table.q0[i])
             self.threshold.append(thresholds[i])
         return np.arange(start, len(self.names))
@@ -83,6 +89,7 @@ class TreeBuilder:
             "tip_tool": np.array(self.tip_tool, dtype=float).reshape(-1, 4, 4),
             "qlim": np.array(self.qlim, dtype=float).T.reshape(2, -1),
             "qdot_max": np.array(self.qdot_max, dtype=float),
+            "qddot_max": np.array(self.qddot_max, dtype=float),
             "q0": np.array(self.q0, dtype=float),
             "threshold": np.array(self.threshold, dtype=float).T.reshape(2, -1),
         }

@@ -7,7 +7,7 @@ import numpy as np
 from . import salisbury
 from .base import Model, TaskKind, TaskLayout
 from .builder import TreeBuilder
-from .puma560 import PUMA560
+from .puma560 import PUMA560, WRIST
 
 GRASP_TASK = ("ox", "oy", "oz", "orx", "ory", "orz", "d12", "d23", "d31")
 GRASP_LAYOUT = TaskLayout(position=(0, 1, 2), orientation=(3, 4, 5), distance=(6, 7, 8))
@@ -52,7 +52,7 @@ def build_puma_finger() -> Model:
     return Model(
         name="puma-finger",
         description="Puma 560 + one Salisbury finger (sec. 6); task = fingertip position",
-        **b.arrays(), arm=arm, finger=f, fingers=(f,), kind=TaskKind.POINT,
+        **b.arrays(), arm=arm, finger=f, fingers=(f,), wrist=arm[WRIST], kind=TaskKind.POINT,
         layout=TaskLayout(position=(0, 1, 2)), task_names=("x", "y", "z"))
 
 
@@ -65,5 +65,5 @@ def build_hand_arm() -> Model:
         name="hand-arm",
         description="Puma 560 + the whole hand holding an object (sec. 4.6); task = object "
                     "position, orientation, fingertip distances d12, d23, d31",
-        **b.arrays(), arm=arm, finger=hand, fingers=tuple(fingers), kind=TaskKind.GRASP,
-        layout=GRASP_LAYOUT, task_names=GRASP_TASK)
+        **b.arrays(), arm=arm, finger=hand, fingers=tuple(fingers), wrist=arm[WRIST],
+        kind=TaskKind.GRASP, layout=GRASP_LAYOUT, task_names=GRASP_TASK)

@@ -4,7 +4,9 @@ Link lengths, limits and start posture are this project's choice (the report giv
 picked so that, as in the report's force task, the surface at x = 1.05 m is out of the
 finger's reach from the start posture: with the arm still, no finger posture inside the
 limits puts the end effector beyond x = 0.9 m; it starts at x = 0.85 m
-(tests/unit/test_models.py checks it).
+(tests/unit/test_models.py checks it). Acceleration limits are a choice too, in the Puma's
+proportions: the arm reaches its velocity limit in 0.1 s (10 rad/s^2), the finger in 20 ms
+(200 rad/s^2).
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ ARM = JointTable(
     qlim=((-2.8, 2.8), (-2.6, 2.6)),
     qdot_max=(1.0, 1.0),
     q0=(0.6, -1.6),
+    qddot_max=(10.0, 10.0),
 )
 
 FINGER = JointTable(
@@ -26,6 +29,7 @@ FINGER = JointTable(
     qlim=((-1.6, 1.6), (0.15, 2.4)),
     qdot_max=(4.0, 4.0),
     q0=(0.4, 0.9),
+    qddot_max=(200.0, 200.0),
     threshold=((-1.0, 1.0), (0.4, 2.0)),
 )
 

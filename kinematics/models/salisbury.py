@@ -8,7 +8,11 @@ the kinematic structure follows the literature's description of the hand):
   is the end of the third link;
 - limits: abduction +-0.8 rad, flexion 1 in [-0.6, 1.8], flexion 2 in [0.15, 2.2] rad (never
   fully straight: a straight finger is a singularity); eq. 20 thresholds sit inside them;
-  velocity limit 6 rad/s per joint (the quick, small part of the system);
+  velocity limit 6 rad/s per joint (the quick, small part of the system); acceleration limits
+  tau_max / I from the emulated plant's finger data (servo_emulator/plant.py: 0.6, 0.8, 0.5 N m
+  over 8e-5, 6e-5, 2.5e-5 kg m^2): 7,500, 13,300, 20,000 rad/s^2, a velocity limit reached in
+  under a millisecond (the finger is bound by its velocity and range, the arm by its
+  acceleration);
 - palm frame H: 60 mm beyond the Puma flange along its z axis, z_H = approach direction;
   fingers 1 and 2 side by side at (+-25 mm, +65 mm, 0) in H, curling towards -y_H; finger 3
   (the thumb) opposed at (0, -65 mm, 0), curling towards +y_H. Each finger points out of the
@@ -32,6 +36,7 @@ FINGER = JointTable(
     qlim=((-0.8, 0.8), (-0.6, 1.8), (0.15, 2.2)),
     qdot_max=(6.0, 6.0, 6.0),
     q0=(0.0, 0.3, 1.4),
+    qddot_max=(7500.0, 13300.0, 20000.0),
     threshold=((-0.5, 0.5), (-0.3, 1.5), (0.35, 1.9)),
 )
 

@@ -380,6 +380,8 @@ def test_model_data_sanity(name: str) -> None:
     f = m.finger
     assert np.all(m.threshold[0, f] <= m.q0[f]) and np.all(m.q0[f] <= m.threshold[1, f])
     assert np.all(m.qdot_max > 0) and np.all(np.isfinite(m.qdot_max))
+    assert m.qddot_max.shape == (n,) and np.all(m.qddot_max > 0)
+    assert np.all(np.isfinite(m.qddot_max))
     assert len(m.task_names) == m.m == m.layout.dim
     assert m.task(m.q0).shape == (m.m,)
 
@@ -408,8 +410,39 @@ def test_joint_order_arm_then_fingers_proximal_to_distal(name: str) -> None:
         np.testing.assert_array_equal(m.tip_parent, [f[-1] for f in m.fingers])
 
 
-ARRAYS = ("dh", "parent", "pre", "tip_parent", "tip_tool", "qlim", "qdot_max", "q0",
-          "threshold", "arm", "finger", "ancestor")
+def test_acceleration_limits_are_the_plant_data_s() -> None:
+    """qddot_max = (tau_max - the worst gravity torque) / I from the emulated plant's tables:
+    the kinematics models hold the derived numbers, the plant the sources."""
+    from handarm.servo_emulator import plant
+
+    gravity = np.zeros(6)
+    rng = np.random.default_rng(3)
+    puma = models.get("puma560")
+    for q in rng.uniform(puma.qlim[0], puma.qlim[1], size=(4000, 6)):
+        gravity = np.maximum(gravity, np.abs(plant.puma_gravity(q)))
+    expected = (np.array(plant.PUMA_TAU_MAX) - gravity) / np.array(plant.PUMA_INERTIA)
+    np.testing.assert_allclose(puma.qddot_max, expected, rtol=0.02)
+    finger = models.get("salisbury-finger")
+    np.testing.assert_allclose(finger.qddot_max,
+                               np.array(plant.FINGER_TAU_MAX) / np.array(plant.FINGER_INERTIA),
+                               rtol=0.01)
+
+
+@pytest.mark.parametrize("name", ["puma560", "puma-finger", "hand-arm"])
+def test_puma_models_name_their_wrist(name: str) -> None:
+    m = models.get(name)
+    np.testing.assert_array_equal(m.wrist, [3, 4, 5])
+    assert [m.joint_names[j] for j in m.wrist] == ["puma4", "puma5", "puma6"]
+
+
+def test_a_wrist_outside_the_arm_is_refused() -> None:
+    m = models.get("salisbury-finger")
+    with pytest.raises(ValueError, match="wrist joints must be arm joints"):
+        dataclasses.replace(m, wrist=np.array([0]))
+
+
+ARRAYS = ("dh", "parent", "pre", "tip_parent", "tip_tool", "qlim", "qdot_max", "qddot_max",
+          "q0", "threshold", "arm", "finger", "wrist", "ancestor")
 
 
 @pytest.mark.parametrize("name", ALL)

@@ -157,7 +157,8 @@ def stretched_two_link() -> Model:
     """A planar 2R arm (models are data): stretched, it is singular."""
     b = TreeBuilder()
     arm = b.chain(JointTable(names=("a", "b"), dh=((0, 1.0, 0, 0), (0, 1.0, 0, 0)),
-                             qlim=((-3, 3), (-3, 3)), qdot_max=(2.0, 2.0), q0=(0.0, 0.0)))
+                             qlim=((-3, 3), (-3, 3)), qdot_max=(2.0, 2.0), q0=(0.0, 0.0),
+                             qddot_max=(20.0, 20.0)))
     b.tip(int(arm[-1]))
     return Model(name="2r", description="test", **b.arrays(), arm=arm, finger=arm[:0],
                  fingers=(), kind=TaskKind.POINT, layout=TaskLayout(position=(0, 1)),
