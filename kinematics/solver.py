@@ -195,11 +195,13 @@ class Workspace:
     finger_threshold: np.ndarray  # (2, n_f) eq. 20 thresholds of the finger joints
     finger_qlim: np.ndarray  # (2, n_f)
     finger_q0: np.ndarray  # (n_f,) eq. 19's default q_Fd: the model's start posture
+    finger_qdot_max: np.ndarray  # (n_f,)
+    arm_response_s: float  # tau_a of the dynamic alpha rule (gains.py)
     null_space: bool  # the model has arm and finger joints: the alpha terms apply
     params: SolverParams | None = None  # what `gains` and the fields below were packed from
     policy: gains.GainPolicy | None = None
     compiled_policy: bool = False  # a Constant or finger_first: evaluated in the compiled call
-    policy_constants: tuple[float, ...] = ()  # GainInputs' fields after e_norm
+    policy_constants: tuple[float | np.ndarray, ...] = ()  # GainInputs' fields after e_norm
     feedforward: bool = False
 
 
@@ -263,7 +265,11 @@ def make_workspace(model: Model) -> Workspace:
         qdot_max=view(_QDOT_MAX, n), n=n, m=m, finger=model.finger,
         finger_threshold=_read_only(model.threshold[:, model.finger]),
         finger_qlim=_read_only(model.qlim[:, model.finger]),
-        finger_q0=view(_FINGER_Q0, nf), null_space=len(model.arm) > 0 and nf > 0)
+        finger_q0=view(_FINGER_Q0, nf),
+        finger_qdot_max=_read_only(model.qdot_max[model.finger]),
+        arm_response_s=float(np.max(model.qdot_max[model.arm] / model.qddot_max[model.arm],
+                                    initial=0.0)),
+        null_space=len(model.arm) > 0 and nf > 0)
 
 
 @lru_cache(maxsize=64)
@@ -300,7 +306,8 @@ def _use_params(model: Model, ws: Workspace, params: SolverParams) -> None:
     ws.policy = policy
     ws.compiled_policy = kind != _PYTHON_POLICY
     ws.policy_constants = (params.e_max, params.mu, params.nu, params.beta, params.gamma,
-                           params.handover_time_s, params.dt)
+                           params.handover_time_s, params.dt, ws.finger_qdot_max,
+                           ws.arm_response_s, params.velocity_margin)
     ws.feedforward = params.lambda_mode == "feedforward"
     ws.params = params
 
@@ -736,7 +743,7 @@ def step(model: Model, state: SolverState, q: np.ndarray, reference: Reference,
         status, _, _, _, a1, a2, a3, latched, alpha1, scale, limited = result
         alphas = (a1, a2, a3)
         if latched:
-            latch = _record(gains.LatchState, (True, alpha1))
+            latch = _record(gains.LatchState, (True, alpha1, None))
     else:
         if ws.feedforward and reference.xdot is not None:
             g = ws.g

@@ -24,7 +24,8 @@ class SolverParams:
     K_E: float = 1.0  # task stiffness K_E on position and distance rows
     orientation_length_m: float = 0.1  # orientation rows weigh K_E l^2: 1 rad ~ l metres
     S: tuple[float, ...] | None = None  # eq. 11's diagonal S_n (None = identity)
-    behaviour: str = "finger-first"  # basic | finger-first | arm-only | finger-only
+    # basic | finger-first | finger-first-dynamic | arm-only | finger-only
+    behaviour: str = "finger-first"
     e_max: float = 2e-3  # eq. 20 |e|_max (m, motion rows)
     mu: float = 1.0  # eq. 20 weight of dq
     nu: float = 500.0  # eq. 20 weight of de (1/m)
@@ -32,6 +33,7 @@ class SolverParams:
     gamma: float = 1.0  # eq. 22
     posture_gain: float = 3.0  # K of eq. 19 (1/s)
     handover_time_s: float = 0.15  # latch rule, gains.py
+    velocity_margin: float = 0.8  # rho of finger-first-dynamic: the finger's velocity share
     sigma_threshold: float = 5e-3  # damp J^+ only below this singular value
     damping_max: float = 1e-2  # damping at sigma = 0
     velocity_limits: bool = True  # scale the whole step to respect qdot_max
@@ -56,4 +58,6 @@ class SolverParams:
                      "force_ki", "force_lead_m"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if not 0.0 < self.velocity_margin <= 1.0:
+            raise ValueError(f"velocity_margin must be in (0, 1], got {self.velocity_margin}")
         gains.policy(self.behaviour)

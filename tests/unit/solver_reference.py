@@ -109,7 +109,9 @@ def reference_step(model: Model, state: SolverState, q: np.ndarray, reference: R
         inputs = gains.GainInputs(
             q_finger=q[finger], threshold=model.threshold[:, finger], qlim=model.qlim[:, finger],
             e_norm=e_norm, e_max=params.e_max, mu=params.mu, nu=params.nu, beta=params.beta,
-            gamma=params.gamma, handover_time_s=params.handover_time_s, dt=params.dt)
+            gamma=params.gamma, handover_time_s=params.handover_time_s, dt=params.dt,
+            qdot_max=model.qdot_max[finger], velocity_margin=params.velocity_margin,
+            arm_response_s=float(np.max(model.qdot_max[arm] / model.qddot_max[arm])))
         alphas, latch = gains.policy(params.behaviour)(inputs, latch)
         a1, a2, a3 = alphas
         q_Fd = model.q0[finger] if reference.q_finger is None else reference.q_finger

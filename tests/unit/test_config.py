@@ -36,6 +36,9 @@ def test_file_then_overrides(tmp_path: Path) -> None:
     ("solver.S=[1, 2]", None),  # a tuple of any length is accepted...
     ("solver.S=[1, 'a']", "solver.S"),
     ("solver.lambda_mode=newton", "lambda_mode must be one of"),
+    ("solver.behaviour=finger-last", "unknown behaviour 'finger-last'"),
+    ("solver.velocity_margin=0", "[solver] velocity_margin must be in .0, 1], got 0.0"),
+    ("solver.velocity_margin=1.5", "velocity_margin must be in"),
     ("scenarios.planar_line.direction=[0, 0]", "non-zero"),
     ("world.plane.normal=[0, 0, 2]", "unit vector"),
     ("solver", "expected section.key=value"),

@@ -118,7 +118,8 @@ def gain_inputs(q_finger: np.ndarray, e_norm: float = 0.0) -> gains.GainInputs:
     return gains.GainInputs(q_finger=np.asarray(q_finger, float),
                             threshold=np.array([[-1.0], [1.0]]), qlim=np.array([[-2.0], [2.0]]),
                             e_norm=e_norm, e_max=2e-3, mu=1.0, nu=500.0, beta=1.0, gamma=1.0,
-                            handover_time_s=0.15, dt=1e-3)
+                            handover_time_s=0.15, dt=1e-3, qdot_max=np.array([4.0]),
+                            arm_response_s=0.05, velocity_margin=0.8)
 
 
 def test_eq20_value_and_its_growth_towards_the_limit() -> None:
@@ -163,6 +164,55 @@ def stretched_two_link() -> Model:
     return Model(name="2r", description="test", **b.arrays(), arm=arm, finger=arm[:0],
                  fingers=(), kind=TaskKind.POINT, layout=TaskLayout(position=(0, 1)),
                  task_names=("x", "y"))
+
+
+def _dynamic(postures: list[float]) -> tuple[list[tuple[float, float, float]], gains.LatchState]:
+    """finger_first_dynamic along a sequence of finger postures (one joint, 1 ms apart)."""
+    state, history = gains.LatchState(), []
+    for q in postures:
+        alphas, state = gains.finger_first_dynamic(gain_inputs([q]), state)
+        history.append(alphas)
+    return history, state
+
+
+def test_dynamic_rule_is_eq20_while_the_finger_is_slow_and_inside() -> None:
+    history, state = _dynamic([0.0, 0.001, 0.002, 0.003])  # 1 rad/s: a quarter of its limit
+    assert history == [(1.0, 0.0, 0.0)] * 4 and not state.latched
+    assert state.q_finger == pytest.approx([0.003])
+
+
+def test_dynamic_rule_trips_on_the_velocity_margin_and_cuts_the_finger_to_it() -> None:
+    # 3.6 rad/s = 0.9 of the limit, deep inside the box: eq. 20 holds, finger_first would not
+    # latch; the dynamic rule does, and cuts a1 to rho / u = 0.8 / 0.9 at most per step, no
+    # faster than T / tau_a = 0.02 per step.
+    postures = [-0.5 + 0.0036 * k for k in range(4)]
+    assert gains.finger_first(gain_inputs([postures[-1]]), gains.LatchState())[0][0] == 1.0
+    history, state = _dynamic(postures)
+    assert history[0] == (1.0, 0.0, 0.0) and state.latched
+    assert history[1][0] == pytest.approx(1.0 - 0.02)
+    assert history[2][0] == pytest.approx(1.0 - 0.04)
+    a1 = history[3][0]
+    assert history[3] == pytest.approx((a1, 1.0 - a1, 1.0 - a1))
+
+
+def test_dynamic_rule_trips_where_the_finger_would_come_to_rest_outside_the_box() -> None:
+    # 1 rad/s at 0.9: inside the box (threshold 1.0), but q + tau_h qdot = 1.05 is not.
+    history, state = _dynamic([0.898, 0.899, 0.900])
+    assert state.latched and history[-1][0] < 1.0
+    assert _dynamic([0.898, 0.8985, 0.899])[1].latched is False  # 0.5 rad/s: 0.974, inside
+
+
+def test_dynamic_rule_hands_over_monotonically_at_the_arm_s_rate() -> None:
+    """Into the limit at full speed (eq. 20's value drops to 0 there): a1 never rises and
+    changes by at most T / tau_a a step, down to 0; back inside, it stays down."""
+    postures = [0.5 + 0.004 * k for k in range(400)]
+    postures = [min(q, 2.0) for q in postures] + [0.5] * 50
+    history, state = _dynamic(postures)
+    a1 = [a[0] for a in history]
+    assert state.latched and a1[-1] == 0.0
+    steps = np.diff(a1)
+    assert np.all(steps <= 0.0) and np.all(steps >= -0.02 - 1e-12)
+    assert gains.finger_first(gain_inputs([2.0]), gains.LatchState(True, 1.0))[0][0] == 0.0
 
 
 def test_stuck_condition_is_detected_and_left() -> None:
