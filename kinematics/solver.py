@@ -32,6 +32,8 @@
    `projectors.py`); J_F^+ and J_P^+ are damped only below `sigma_threshold` (reported).
    Above it (the usual case) they are exact and only applied to the vectors at hand through a
    QR factorisation; below it the terms come from the explicit SVD-based damped inverses.
+   `params.partition` says which joints P_F blocks (`arm_blocking_split`): the model's arm,
+   or with wrist-in-hand Puma joints 1-3 alone, the wrist moving with the hand.
 5. Velocity limits: the whole step is scaled by one scalar <= 1 (S_n alone cannot enforce them:
    lambda_n(c S) = lambda_n(S) / c); then joints are clipped so q + T qdot stays inside the
    limits (reported as `limited`; it breaks exactness, so it is the last line, not a control).
@@ -63,7 +65,7 @@ from . import gains, projectors
 from .linalg import damped_pinv, largest_eigenvalue
 from .models.base import Model, ModelData, TaskKind, TaskLayout, evaluate
 from .rotations import orientation_error
-from .solver_params import LAMBDA_MODES, SolverParams
+from .solver_params import LAMBDA_MODES, PARTITIONS, SolverParams
 
 
 @dataclass(frozen=True)
@@ -114,13 +116,14 @@ _record = tuple.__new__
 # every number of the step: a header of sizes and offsets at the start of `tables`, then the
 # arrays below, each at the offset the header gives (`make_workspace` lays them out).
 (_KIND, _N, _TIPS, _M, _ARM_N, _FINGER_N, _POINT_N, _ORIENTATION, _ORIENTATION_ROWS, _FUSED,
- # in `tables`: the model's indices (ancestor: K x n, 0/1)
- _PARENT, _TIP_PARENT, _ANCESTOR, _POINT_AXES, _ARM, _FINGER,
+ _PF_ARM_N, _PF_HAND_N, _PF_SPLIT,
+ # in `tables`: the model's indices (ancestor: K x n, 0/1), P_F's blocks (`arm_blocking_split`)
+ _PARENT, _TIP_PARENT, _ANCESTOR, _POINT_AXES, _ARM, _FINGER, _PF_ARM, _PF_HAND,
  # in `work`: the model's constants, the gains (scalars, diagonals of K_E and S), the buffers
  _DH, _ALPHA_TRIG, _PRE, _TIP_TOOL, _QLIM, _QDOT_MAX, _FINGER_Q0, _FINGER_THRESHOLD,
  _FINGER_QLIM, _GAIN, _K_E, _S, _JOINT_AXES, _FRAMES, _TIP_FRAMES, _X, _J, _KE, _G, _DIRECTION,
- _QDOT_A, _RATE) = range(38)
-_HEADER = 38
+ _QDOT_A, _RATE) = range(43)
+_HEADER = 43
 # The gains' scalars, at `_GAIN` in `work`: the solver's, then the gain policy's (its kind,
 # a constant policy's alphas, eq. 20-22's parameters).
 (_DT, _MODE, _LAM, _STEP_CAP, _STUCK_RATIO, _STUCK_ERROR, _SIGMA_THRESHOLD, _POSTURE_GAIN,
@@ -191,6 +194,9 @@ class Workspace:
     qdot_max: np.ndarray
     n: int
     m: int
+    partition: str  # the partition P_F's blocks (in `tables` too) were packed for
+    pf_arm: np.ndarray  # the joints P_F blocks
+    pf_hand: np.ndarray  # the joints P_F moves
     finger: np.ndarray
     finger_threshold: np.ndarray  # (2, n_f) eq. 20 thresholds of the finger joints
     finger_qlim: np.ndarray  # (2, n_f)
@@ -225,7 +231,33 @@ def _lay_out(header: np.ndarray, parts: list[tuple[int, np.ndarray | int]], star
     return out
 
 
-def make_workspace(model: Model) -> Workspace:
+def arm_blocking_split(model: Model, partition: str) -> tuple[np.ndarray, np.ndarray]:
+    """(the joints P_F blocks, the joints it moves) under `partition` (PARTITIONS).
+
+    standard: the model's arm and hand. wrist-in-hand (sec. 7, "the arm would have only the
+    responsibility to position the hand"): P_F / P_H blocks Puma joints 1-3 alone, and the
+    wrist (joints 4-6) moves with the hand, J_F = [J_wrist  J_H] in eq. 15 (3 x 6 for
+    puma-finger, 9 x 12 for hand-arm: full row rank, so P_F stays exact). P_P and eq. 19
+    keep the model's split: blocking the fingers leaves the whole Puma to carry the task
+    (three joints cannot orient the object, and eq. 18 would lose its exactness), and the
+    fingers alone have eq. 20's thresholds and a start posture to return to.
+    """
+    if partition not in PARTITIONS:
+        raise ValueError(f"unknown partition {partition!r}; known: {', '.join(PARTITIONS)}")
+    if partition == "standard":
+        return model.arm, model.finger
+    if not (len(model.wrist) and len(model.finger)):
+        raise ValueError(f"partition {partition} needs an arm with a wrist and a hand "
+                         f"(puma-finger, hand-arm); model {model.name} has "
+                         f"{'no wrist' if not len(model.wrist) else 'no hand'}")
+    return (np.setdiff1d(model.arm, model.wrist),
+            np.concatenate([model.wrist, model.finger]))
+
+
+def make_workspace(model: Model, partition: str = "standard") -> Workspace:
+    """The workspace of `model`, P_F's blocks as `partition` says (a step re-packs it for its
+    params' partition)."""
+    pf_arm, pf_hand = arm_blocking_split(model, partition)
     n, m, k, nf = model.n, model.m, len(model.tip_parent), len(model.finger)
     layout = model.layout
     orientation = layout.orientation
@@ -234,8 +266,10 @@ def make_workspace(model: Model) -> Workspace:
     fused = type(model).kinematics is Model.kinematics
     header = np.zeros(_HEADER, dtype=np.int64)
     header[[_KIND, _N, _TIPS, _M, _ARM_N, _FINGER_N, _POINT_N, _ORIENTATION, _ORIENTATION_ROWS,
-            _FUSED]] = (int(model.kind), n, k, m, len(model.arm), nf, len(layout.position),
-                        orientation[0] if orientation else 0, len(orientation), fused)
+            _FUSED, _PF_ARM_N, _PF_HAND_N, _PF_SPLIT]] = (
+        int(model.kind), n, k, m, len(model.arm), nf, len(layout.position),
+        orientation[0] if orientation else 0, len(orientation), fused, len(pf_arm),
+        len(pf_hand), partition != "standard")
     work = _lay_out(header, [
         (_DH, model.dh), (_ALPHA_TRIG, model.alpha_trig), (_PRE, model.pre),
         (_TIP_TOOL, model.tip_tool), (_QLIM, model.qlim), (_QDOT_MAX, model.qdot_max),
@@ -249,7 +283,7 @@ def make_workspace(model: Model) -> Workspace:
         (_PARENT, model.parent), (_TIP_PARENT, model.tip_parent),
         (_ANCESTOR, model.ancestor.astype(np.int64)),
         (_POINT_AXES, np.asarray(layout.position, dtype=np.int64)), (_ARM, model.arm),
-        (_FINGER, model.finger)], _HEADER, np.int64)
+        (_FINGER, model.finger), (_PF_ARM, pf_arm), (_PF_HAND, pf_hand)], _HEADER, np.int64)
     tables[:_HEADER] = header
 
     def view(at: int, *shape: int) -> np.ndarray:
@@ -262,7 +296,8 @@ def make_workspace(model: Model) -> Workspace:
         data=data, fused=fused, tables=_read_only(tables), work=work,
         gains=view(_GAIN, _GAINS + m + n), x=x, J=J, Ke=view(_KE, m), g=view(_G, n),
         qdot_A=view(_QDOT_A, n), rate=view(_RATE, nf), qlim=view(_QLIM, 2, n),
-        qdot_max=view(_QDOT_MAX, n), n=n, m=m, finger=model.finger,
+        qdot_max=view(_QDOT_MAX, n), n=n, m=m, partition=partition, pf_arm=_read_only(pf_arm),
+        pf_hand=_read_only(pf_hand), finger=model.finger,
         finger_threshold=_read_only(model.threshold[:, model.finger]),
         finger_qlim=_read_only(model.qlim[:, model.finger]),
         finger_q0=view(_FINGER_Q0, nf),
@@ -282,7 +317,12 @@ def _task_stiffness(layout: TaskLayout, K_E: float, orientation_length_m: float)
 
 
 def _use_params(model: Model, ws: Workspace, params: SolverParams) -> None:
-    """Pack `params` into the workspace (once per SolverParams object)."""
+    """Pack `params` into the workspace (once per SolverParams object); another partition
+    re-packs the whole workspace (the index arrays and the buffers sized by them)."""
+    if params.partition != ws.partition:
+        fresh = make_workspace(model, params.partition)
+        for name in Workspace.__slots__:
+            setattr(ws, name, getattr(fresh, name))
     S = np.ones(model.n) if params.S is None else np.asarray(params.S, dtype=float)
     if S.shape != (model.n,):
         raise ValueError(f"S has {S.size} entries, model {model.name} has {model.n} joints")
@@ -533,8 +573,20 @@ def _back_kernel(tables: np.ndarray, work: np.ndarray, q: np.ndarray, out: np.nd
         posture_gain = gain[_POSTURE_GAIN]
         for i in range(nf):
             rate[i] = posture_gain * (q_Fd[i] - q[finger[i]])
-        if not projectors.add_null_space_terms(J, qdot_A, arm, finger, a1, a2, a3, rate,
-                                               gain[_SIGMA_THRESHOLD], qdot):
+        threshold = gain[_SIGMA_THRESHOLD]
+        if tables[_PF_SPLIT] and a1 > 0.0:  # P_F on its own blocks, into a copy: a damped
+            # inverse in either call leaves qdot (= qdot_A) to the caller untouched
+            pf_arm = _ints(tables, _PF_ARM, tables[_PF_ARM_N])
+            pf_hand = _ints(tables, _PF_HAND, tables[_PF_HAND_N])
+            terms = qdot.copy()
+            if not (projectors.add_null_space_terms(J, qdot_A, pf_arm, pf_hand, a1, 0.0, 0.0,
+                                                    rate, threshold, terms)
+                    and projectors.add_null_space_terms(J, qdot_A, arm, finger, 0.0, a2, a3,
+                                                        rate, threshold, terms)):
+                return _DAMPED, 1.0, False
+            qdot[:] = terms
+        elif not projectors.add_null_space_terms(J, qdot_A, arm, finger, a1, a2, a3, rate,
+                                                 threshold, qdot):
             return _DAMPED, 1.0, False
     if stuck:
         for i in range(n):
@@ -648,15 +700,17 @@ def _step_force(tables: np.ndarray, work: np.ndarray, q: np.ndarray, x_ref: np.n
 
 
 def _add_damped_null_space_terms(J: np.ndarray, qdot_A: np.ndarray, arm: np.ndarray,
-                                 finger: np.ndarray, alphas: gains.Alphas, rate: np.ndarray,
-                                 params: SolverParams, qdot: np.ndarray) -> bool:
-    """Step 4 near a singularity of J_F or J_P, from the explicit damped inverses (SVD)."""
+                                 finger: np.ndarray, pf_arm: np.ndarray, pf_hand: np.ndarray,
+                                 alphas: gains.Alphas, rate: np.ndarray, params: SolverParams,
+                                 qdot: np.ndarray) -> bool:
+    """Step 4 near a singularity of J_F or J_P, from the explicit damped inverses (SVD); P_F
+    on its own blocks (`arm_blocking_split`)."""
     a1, a2, a3 = alphas
     damped = False
     if a1 > 0.0:
-        JF = damped_pinv(J[:, finger], params.sigma_threshold, params.damping_max)
+        JF = damped_pinv(J[:, pf_hand], params.sigma_threshold, params.damping_max)
         damped |= JF.damped
-        qdot += a1 * projectors.arm_blocking_term(J, qdot_A, arm, finger, JF.matrix)
+        qdot += a1 * projectors.arm_blocking_term(J, qdot_A, pf_arm, pf_hand, JF.matrix)
     if a2 > 0.0 or a3 > 0.0:
         JP = damped_pinv(J[:, arm], params.sigma_threshold, params.damping_max)
         damped |= JP.damped
@@ -773,7 +827,8 @@ def step(model: Model, state: SolverState, q: np.ndarray, reference: Reference,
     if status:
         if status == _DAMPED:
             damped = _add_damped_null_space_terms(ws.J, ws.qdot_A, model.arm, model.finger,
-                                                  alphas, ws.rate, params, qdot)
+                                                  ws.pf_arm, ws.pf_hand, alphas, ws.rate,
+                                                  params, qdot)
             if escape is not None:
                 qdot += escape
             scale, limited = _limit(qdot, q, ws.qlim, ws.qdot_max, params.dt,
@@ -826,4 +881,5 @@ def integrate(q: np.ndarray, qdot: np.ndarray, dt: float) -> np.ndarray:
 
 
 __all__ = ["Diagnostics", "Reference", "SolverParams", "SolverState", "Workspace",
-           "initial_state", "integrate", "make_workspace", "step", "warm_up"]
+           "arm_blocking_split", "initial_state", "integrate", "make_workspace", "step",
+           "warm_up"]

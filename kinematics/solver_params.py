@@ -11,6 +11,10 @@ from dataclasses import dataclass
 from . import gains
 
 LAMBDA_MODES = ("fixed", "feedforward", "adaptive")
+# Which joints are "the arm" and which "the hand" for P_F, P_P, P_H and the alpha gains
+# (`solver.partitioned`): the model's own split, or the Puma's wrist (joints 4-6) with the hand
+# (sec. 7: "the arm would have only the responsibility to position the hand").
+PARTITIONS = ("standard", "wrist-in-hand")
 
 
 @dataclass(frozen=True)
@@ -26,6 +30,7 @@ class SolverParams:
     S: tuple[float, ...] | None = None  # eq. 11's diagonal S_n (None = identity)
     # basic | finger-first | finger-first-dynamic | arm-only | finger-only
     behaviour: str = "finger-first"
+    partition: str = "standard"  # standard | wrist-in-hand (PARTITIONS)
     e_max: float = 2e-3  # eq. 20 |e|_max (m, motion rows)
     mu: float = 1.0  # eq. 20 weight of dq
     nu: float = 500.0  # eq. 20 weight of de (1/m)
@@ -49,6 +54,8 @@ class SolverParams:
         if self.lambda_mode not in LAMBDA_MODES:
             raise ValueError(f"lambda_mode must be one of {LAMBDA_MODES}, got "
                              f"{self.lambda_mode!r}")
+        if self.partition not in PARTITIONS:
+            raise ValueError(f"partition must be one of {PARTITIONS}, got {self.partition!r}")
         for name in ("dt", "handover_time_s", "sigma_threshold", "e_max", "K_F", "K_E",
                      "orientation_length_m"):
             if not getattr(self, name) > 0:
