@@ -161,6 +161,22 @@ def cholesky(A: np.ndarray, shift: float, L: np.ndarray) -> bool:
 
 
 @njit(cache=True)
+def cholesky_solve(L: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
+    """out = (L L^T)^-1 b, L from `cholesky` (forward, then back substitution)."""
+    n = L.shape[0]
+    for i in range(n):
+        s = b[i]
+        for k in range(i):
+            s -= L[i, k] * out[k]
+        out[i] = s / L[i, i]
+    for i in range(n - 1, -1, -1):
+        s = out[i]
+        for k in range(i + 1, n):
+            s -= L[k, i] * out[k]
+        out[i] = s / L[i, i]
+
+
+@njit(cache=True)
 def sigma_min_above(A: np.ndarray, threshold: float, G: np.ndarray, L: np.ndarray) -> bool:
     """sigma_min(A) > threshold, i.e. G - threshold^2 I is positive definite for the smaller
     Gram matrix G (A A^T if A is wide, A^T A if tall; k x k, k = min(A.shape)); L: scratch."""

@@ -23,6 +23,17 @@
    default step_cap = 1 the cap always binds: the step is the largest gain for which no task
    mode overshoots, recomputed from J_n at every step; eq. 11 itself acts for step_cap in
    (1, 2) or 0 (off) and for a non-identity S.
+   Lambda as a joint-space matrix (sec. 7; `lambda_matrix`, adaptive mode only):
+   qdot_A = lambda_n Lambda_n J^T K_E e, lambda_n eq. 11 along Lambda_n g capped at
+   step_cap / (T mu_max), mu_max the largest eigenvalue of K^1/2 J Lambda_n J^T K^1/2 (the
+   same no-overshoot bound). diagonal: Lambda_n = diag(J^T K_E J)^-1, eq. 11's S_n
+   recomputed from J_n at every step (each joint's column normalised); full: Lambda_n =
+   (J^T K_E J + delta^2 I)^-1, every task mode well above delta at the same rate
+   (`_adaptive_gain_matrix`). K_E (with l) weighs the task rows, Lambda the joints: the
+   scalar gain's slowest mode converges at lambda_n s_min^2 = step_cap s_min^2 / (T
+   s_max^2), which l trades between the position and the orientation rows but cannot lift
+   for both; the full matrix removes the ratio, and with it l's effect on convergence
+   (J^T K^1/2 (K^1/2 J J^T K^1/2)^-1 K^1/2 = J^T (J J^T)^-1 for delta -> 0).
 3. Stuck (end of sec. 3): |J^T K_E e| <= stuck_ratio |J|_F |K_E e| while |e| > stuck_error_m,
    i.e. K_E e in Null(J^T). It is left by a joint-space move of `escape_speed` rad/s along the
    right singular vector of the smallest task singular value (the direction that changes the
@@ -62,10 +73,10 @@ import numpy as np
 from numba import njit
 
 from . import gains, projectors
-from .linalg import damped_pinv, largest_eigenvalue
+from .linalg import cholesky, cholesky_solve, damped_pinv, largest_eigenvalue
 from .models.base import Model, ModelData, TaskKind, TaskLayout, evaluate
 from .rotations import orientation_error
-from .solver_params import LAMBDA_MODES, PARTITIONS, SolverParams
+from .solver_params import LAMBDA_MATRICES, LAMBDA_MODES, PARTITIONS, SolverParams
 
 
 @dataclass(frozen=True)
@@ -127,10 +138,11 @@ _HEADER = 43
 # The gains' scalars, at `_GAIN` in `work`: the solver's, then the gain policy's (its kind,
 # a constant policy's alphas, eq. 20-22's parameters).
 (_DT, _MODE, _LAM, _STEP_CAP, _STUCK_RATIO, _STUCK_ERROR, _SIGMA_THRESHOLD, _POSTURE_GAIN,
- _VELOCITY_LIMITS, _K_F, _FORCE_KI, _FORCE_LEAD, _POLICY, _A1, _A2, _A3, _E_MAX, _MU, _NU,
- _BETA, _GAMMA, _HANDOVER) = range(22)
-_GAINS = 22
+ _VELOCITY_LIMITS, _K_F, _FORCE_KI, _FORCE_LEAD, _LAMBDA_MATRIX, _LAMBDA_DAMPING, _POLICY, _A1,
+ _A2, _A3, _E_MAX, _MU, _NU, _BETA, _GAMMA, _HANDOVER) = range(24)
+_GAINS = 24
 _ADAPTIVE = LAMBDA_MODES.index("adaptive")
+_SCALAR, _DIAGONAL, _FULL = (LAMBDA_MATRICES.index(k) for k in ("scalar", "diagonal", "full"))
 # The gain policy: a Python call between the two compiled calls, or evaluated inside one.
 _PYTHON_POLICY, _CONSTANT_POLICY, _FINGER_FIRST = range(3)
 
@@ -328,10 +340,12 @@ def _use_params(model: Model, ws: Workspace, params: SolverParams) -> None:
         raise ValueError(f"S has {S.size} entries, model {model.name} has {model.n} joints")
     scalars = np.zeros(_GAINS)
     scalars[[_DT, _MODE, _LAM, _STEP_CAP, _STUCK_RATIO, _STUCK_ERROR, _SIGMA_THRESHOLD,
-             _POSTURE_GAIN, _VELOCITY_LIMITS, _K_F, _FORCE_KI, _FORCE_LEAD]] = (
+             _POSTURE_GAIN, _VELOCITY_LIMITS, _K_F, _FORCE_KI, _FORCE_LEAD, _LAMBDA_MATRIX,
+             _LAMBDA_DAMPING]] = (
         params.dt, LAMBDA_MODES.index(params.lambda_mode), params.lam, params.step_cap,
         params.stuck_ratio, params.stuck_error_m, params.sigma_threshold, params.posture_gain,
-        float(params.velocity_limits), params.K_F, params.force_ki, params.force_lead_m)
+        float(params.velocity_limits), params.K_F, params.force_ki, params.force_lead_m,
+        LAMBDA_MATRICES.index(params.lambda_matrix), params.lambda_damping)
     K_E = _task_stiffness(model.layout, params.K_E, params.orientation_length_m)
     policy = gains.policy(params.behaviour)
     kind, alphas = _PYTHON_POLICY, (0.0, 0.0, 0.0)
@@ -424,6 +438,76 @@ def _adaptive_gain(J: np.ndarray, g: np.ndarray, S: np.ndarray, K_E: np.ndarray,
 
 
 @njit(cache=True)
+def _jacobi_weights(J: np.ndarray, K_E: np.ndarray) -> np.ndarray:
+    """The diagonal Lambda_n: 1 / (J^T K_E J)_jj, 0 for a joint whose column is ~0."""
+    m, n = J.shape
+    c = np.zeros(n)
+    for j in range(n):
+        for r in range(m):
+            c[j] += K_E[r] * J[r, j] * J[r, j]
+    floor = 1e-12 * c.max()
+    for j in range(n):
+        c[j] = 1.0 / c[j] if c[j] > floor else 0.0
+    return c
+
+
+@njit(cache=True)
+def _adaptive_gain_matrix(J: np.ndarray, g: np.ndarray, Ke: np.ndarray, K_E: np.ndarray,
+                          dt: float, step_cap: float, damping: float, d: np.ndarray) -> float:
+    """Eq. 11 along d = Lambda_n g (into d) with the full Lambda_n = (J^T K J + delta^2 I)^-1,
+    capped at step_cap / (T mu_max), mu_max the largest eigenvalue of K^1/2 J Lambda_n J^T
+    K^1/2 (0: no cap).
+
+    With A = K^1/2 J, d = A^T (A A^T + delta^2 I)^-1 K^1/2 e (push-through: m x m, not
+    n x n, and J^T K J's null space never inverted) and K^1/2 J Lambda_n J^T K^1/2 =
+    A A^T (A A^T + delta^2 I)^-1, whose eigenvalues are s^2 / (s^2 + delta^2) for the
+    singular values s of A: mu_max = s_max^2 / (s_max^2 + delta^2). Every task mode with
+    s >> delta then gets the same share of the step, the largest one's.
+    """
+    m, n = J.shape
+    A = np.empty((m, n))
+    y = np.empty(m)
+    for r in range(m):
+        root = math.sqrt(K_E[r])
+        y[r] = Ke[r] / root  # K^1/2 e
+        for c in range(n):
+            A[r, c] = root * J[r, c]
+    G = np.empty((m, m))
+    for r in range(m):
+        for k in range(r + 1):
+            s = 0.0
+            for c in range(n):
+                s += A[r, c] * A[k, c]
+            G[r, k] = s
+    L = np.empty((m, m))
+    if not cholesky(G, damping * damping, L):
+        d[:] = 0.0
+        return 0.0
+    z = np.empty(m)
+    cholesky_solve(L, y, z)
+    gd = 0.0
+    for c in range(n):
+        s = 0.0
+        for r in range(m):
+            s += A[r, c] * z[r]
+        d[c] = s
+        gd += g[c] * s
+    denominator = 0.0
+    for r in range(m):
+        Jd = 0.0
+        for c in range(n):
+            Jd += J[r, c] * d[c]
+        denominator += Jd * (K_E[r] * Jd)
+    if denominator <= 1e-300:
+        return 0.0
+    lam = gd / (dt * denominator)
+    if step_cap > 0.0:
+        s2 = largest_eigenvalue(G, np.empty(m), np.empty(m))
+        lam = min(lam, step_cap * (s2 + damping * damping) / (dt * s2))
+    return lam
+
+
+@njit(cache=True)
 def _force_loop(x_ref: np.ndarray, x: np.ndarray, z: np.ndarray, F_d: np.ndarray,
                 F: np.ndarray, axes: np.ndarray, K_F: float, ki: float, dt: float,
                 lead_m: float, z_out: np.ndarray) -> None:
@@ -497,8 +581,14 @@ def _front_kernel(tables: np.ndarray, work: np.ndarray, q: np.ndarray, x_ref: np
     # Stuck: K_E e in Null(J^T).
     stuck = (full_e_norm > gain[_STUCK_ERROR]
              and g_norm <= gain[_STUCK_RATIO] * J_norm * Ke_norm)
-    if gain[_MODE] == _ADAPTIVE:
+    if gain[_MODE] == _ADAPTIVE and gain[_LAMBDA_MATRIX] == _SCALAR:
         lam = _adaptive_gain(J, g, S, K_E, gain[_DT], gain[_STEP_CAP], direction)
+    elif gain[_MODE] == _ADAPTIVE and gain[_LAMBDA_MATRIX] == _DIAGONAL:
+        lam = _adaptive_gain(J, g, _jacobi_weights(J, K_E), K_E, gain[_DT], gain[_STEP_CAP],
+                             direction)
+    elif gain[_MODE] == _ADAPTIVE:
+        lam = _adaptive_gain_matrix(J, g, Ke, K_E, gain[_DT], gain[_STEP_CAP],
+                                    gain[_LAMBDA_DAMPING], direction)
     else:
         lam = gain[_LAM]
         direction[:] = g

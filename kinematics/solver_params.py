@@ -15,6 +15,10 @@ LAMBDA_MODES = ("fixed", "feedforward", "adaptive")
 # (`solver.partitioned`): the model's own split, or the Puma's wrist (joints 4-6) with the hand
 # (sec. 7: "the arm would have only the responsibility to position the hand").
 PARTITIONS = ("standard", "wrist-in-hand")
+# The adaptive gain as a joint-space matrix, qdot_A = lambda_n Lambda_n J^T K_E e (sec. 7,
+# `solver._adaptive_gain_matrix`): scalar (eq. 10-11, Lambda = S), diagonal (Lambda_n the
+# inverse diagonal of J^T K_E J), full (Lambda_n = (J^T K_E J + delta^2 I)^-1).
+LAMBDA_MATRICES = ("scalar", "diagonal", "full")
 
 
 @dataclass(frozen=True)
@@ -28,6 +32,8 @@ class SolverParams:
     K_E: float = 1.0  # task stiffness K_E on position and distance rows
     orientation_length_m: float = 0.1  # orientation rows weigh K_E l^2: 1 rad ~ l metres
     S: tuple[float, ...] | None = None  # eq. 11's diagonal S_n (None = identity)
+    lambda_matrix: str = "scalar"  # scalar | diagonal | full (LAMBDA_MATRICES), adaptive only
+    lambda_damping: float = 0.01  # delta of the full matrix (K_E^1/2 J's units, m/rad)
     # basic | finger-first | finger-first-dynamic | arm-only | finger-only
     behaviour: str = "finger-first"
     partition: str = "standard"  # standard | wrist-in-hand (PARTITIONS)
@@ -54,10 +60,20 @@ class SolverParams:
         if self.lambda_mode not in LAMBDA_MODES:
             raise ValueError(f"lambda_mode must be one of {LAMBDA_MODES}, got "
                              f"{self.lambda_mode!r}")
+        if self.lambda_matrix not in LAMBDA_MATRICES:
+            raise ValueError(f"lambda_matrix must be one of {LAMBDA_MATRICES}, got "
+                             f"{self.lambda_matrix!r}")
+        if self.lambda_matrix != "scalar" and self.lambda_mode != "adaptive":
+            raise ValueError(f"lambda_matrix {self.lambda_matrix} needs lambda_mode adaptive "
+                             f"(the matrix is shaped within its step bound), got "
+                             f"{self.lambda_mode!r}")
+        if self.lambda_matrix != "scalar" and self.S is not None:
+            raise ValueError(f"lambda_matrix {self.lambda_matrix} sets the joint weighting "
+                             "itself: leave S unset")
         if self.partition not in PARTITIONS:
             raise ValueError(f"partition must be one of {PARTITIONS}, got {self.partition!r}")
         for name in ("dt", "handover_time_s", "sigma_threshold", "e_max", "K_F", "K_E",
-                     "orientation_length_m"):
+                     "orientation_length_m", "lambda_damping"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         for name in ("lam", "ff_eps", "mu", "nu", "beta", "gamma", "posture_gain",

@@ -95,3 +95,64 @@ def test_an_unknown_partition_is_an_error() -> None:
         config.load(overrides=["solver.partition=wrist-in-arm"])
     with pytest.raises(ValueError, match="unknown partition 'x'"):
         solver.arm_blocking_split(models.get("hand-arm"), "x")
+
+
+def _task_stiffness(m: models.Model, params: SolverParams) -> np.ndarray:
+    K = np.full(m.m, params.K_E)
+    K[list(m.layout.orientation)] *= params.orientation_length_m**2
+    return K
+
+
+@pytest.mark.parametrize("name", ["puma560", "puma-finger", "hand-arm"])
+def test_diagonal_lambda_is_eq_11_with_the_jacobi_weights_as_s(name: str) -> None:
+    m = models.get(name)
+    q = m.q0 + np.random.default_rng(7).uniform(-0.05, 0.05, m.n)
+    J = m.task_jacobian(q)
+    weights = 1.0 / np.einsum("rj,r,rj->j", J, _task_stiffness(m, FREE), J)
+    diagonal = _step(name, replace(FREE, behaviour="basic", lambda_matrix="diagonal"))
+    with_s = _step(name, replace(FREE, behaviour="basic", S=tuple(weights)))
+    np.testing.assert_allclose(diagonal[0], with_s[0], rtol=1e-12, atol=1e-15)
+    assert diagonal[2].lam == pytest.approx(with_s[2].lam, rel=1e-12)
+
+
+@pytest.mark.parametrize("name", ["puma560", "hand-arm"])
+def test_full_lambda_is_the_capped_line_search_along_the_matrix_direction(name: str) -> None:
+    """qdot_A = lambda_n Lambda_n J^T K e, Lambda_n = (J^T K J + delta^2 I)^-1, lambda_n =
+    min(eq. 11 along it, 1 / (T mu_max)): numpy's solve and eigvalsh against the kernel; no
+    task mode overshoots (every eigenvalue of T lambda K^1/2 J Lambda J^T K^1/2 in (0, 1])."""
+    params = replace(FREE, behaviour="basic", lambda_matrix="full")
+    qdot, ws, diag = _step(name, params)
+    m = models.get(name)
+    J, K = ws.J, _task_stiffness(m, params)
+    Lam = np.linalg.inv(J.T @ (K[:, None] * J) + params.lambda_damping**2 * np.eye(m.n))
+    d = Lam @ (J.T @ (K * diag.e))
+    eq11 = float(d @ (J.T @ (K * diag.e))) / (params.dt * float((J @ d) @ (K * (J @ d))))
+    M = np.sqrt(K)[:, None] * (J @ Lam @ J.T) * np.sqrt(K)[None, :]
+    mu = np.linalg.eigvalsh(M)
+    assert diag.lam == pytest.approx(min(eq11, 1.0 / (params.dt * mu.max())), rel=1e-9)
+    np.testing.assert_allclose(qdot, diag.lam * d, rtol=1e-8, atol=1e-12)
+    modes = params.dt * diag.lam * mu
+    assert modes.max() == pytest.approx(1.0, rel=1e-9) and modes.min() > 0.5  # all comparable
+    scalar = _step(name, replace(FREE, behaviour="basic"))[2]  # at the same q: the same J
+    spread = np.linalg.eigvalsh(np.sqrt(K)[:, None] * (J @ J.T) * np.sqrt(K)[None, :])
+    assert params.dt * scalar.lam * spread.min() < 0.05  # the scalar gain's slowest mode
+
+
+@pytest.mark.parametrize("lambda_matrix", ["diagonal", "full"])
+@pytest.mark.parametrize("partition", ["standard", "wrist-in-hand"])
+def test_lambda_matrices_keep_the_task_velocity(lambda_matrix: str, partition: str) -> None:
+    params = replace(FREE, behaviour=ALL_TERMS, lambda_matrix=lambda_matrix,
+                     partition=partition)
+    assert np.max(np.abs(_task_velocity_change("puma-finger", params))) < 1e-9
+
+
+@pytest.mark.parametrize(("override", "message"), [
+    (["solver.lambda_matrix=tensor"], "lambda_matrix must be one of"),
+    (["solver.lambda_matrix=full", "solver.lambda_mode=fixed"],
+     "lambda_matrix full needs lambda_mode adaptive"),
+    (["solver.lambda_matrix=diagonal", "solver.S=[1, 1, 1, 1]"], "leave S unset"),
+    (["solver.lambda_matrix=full", "solver.lambda_damping=0"], "lambda_damping must be > 0"),
+])
+def test_bad_lambda_matrix_settings_are_errors(override: list[str], message: str) -> None:
+    with pytest.raises(config.ConfigError, match=message):
+        config.load(overrides=override)
