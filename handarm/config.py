@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
 import tomllib
 import types
 import typing
@@ -121,12 +122,78 @@ class HandObject:
 
 
 @dataclass(frozen=True)
+class DynamicAlpha:
+    """Sec. 7's dynamic alpha rule against eq. 20-22: a Puma-finger line fast enough for the
+    finger to reach its velocity limit under the report's rule."""
+
+    length_m: float = 0.25
+    duration_s: float = 1.0
+    hold_s: float = 0.5
+    direction: tuple[float, float, float] = (0.0, -1.0, 0.0)
+
+    def __post_init__(self) -> None:
+        _check_segment(self.length_m, self.duration_s, self.hold_s, self.direction)
+
+
+@dataclass(frozen=True)
+class WristInHand:
+    """Sec. 7's wrist in the hand: small object motions of increasing size (hand-arm,
+    finger-first), each partition; a translation along `direction`, a rotation about `axis`."""
+
+    translations_m: tuple[float, ...] = (0.005, 0.01, 0.02, 0.03, 0.05)
+    rotations_deg: tuple[float, ...] = (2.0, 5.0, 10.0, 15.0, 20.0)
+    direction: tuple[float, float, float] = (0.0, 1.0, 0.0)
+    axis: tuple[float, float, float] = (1.0, 0.0, 0.0)  # the hand's approach axis at q0
+    duration_s: float = 4.0
+    hold_s: float = 0.5
+    still_rad: float = 1e-6  # a joint "still": its travel below this
+
+    def __post_init__(self) -> None:
+        _require(self.duration_s > 0, f"duration_s must be > 0, got {self.duration_s}")
+        _require(self.hold_s >= 0, f"hold_s must be >= 0, got {self.hold_s}")
+        for name in ("direction", "axis"):
+            _require(any(v != 0 for v in getattr(self, name)), f"{name} must be a non-zero vector")
+        _require(len(self.translations_m) + len(self.rotations_deg) > 0, "no motion given")
+        for name in ("translations_m", "rotations_deg"):
+            sizes = getattr(self, name)
+            increasing = all(a < b for a, b in itertools.pairwise(sizes))
+            _require(all(v > 0 for v in sizes) and increasing,
+                     f"{name} must be > 0 and increasing, got {sizes}")
+        _require(self.still_rad > 0, f"still_rad must be > 0, got {self.still_rad}")
+
+
+@dataclass(frozen=True)
+class LambdaMatrix:
+    """Sec. 7's lambda as a matrix against the scalar gain: Puma pose steps and a pose line,
+    and the hand-object task (hand_object's case2)."""
+
+    position_step_m: tuple[float, float, float] = (0.01, 0.0, 0.0)
+    orientation_step_rad: tuple[float, float, float] = (0.1, 0.0, 0.0)
+    step_duration_s: float = 1.0
+    line_position_m: tuple[float, float, float] = (0.1, 0.05, 0.0)
+    line_rotation_rad: tuple[float, float, float] = (0.3, 0.2, 0.0)
+    line_duration_s: float = 2.0
+    hold_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        for name in ("step_duration_s", "line_duration_s"):
+            _require(getattr(self, name) > 0, f"{name} must be > 0, got {getattr(self, name)}")
+        _require(self.hold_s >= 0, f"hold_s must be >= 0, got {self.hold_s}")
+        _require(any(v != 0 for v in self.position_step_m), "position_step_m must be non-zero")
+        _require(any(v != 0 for v in self.orientation_step_rad),
+                 "orientation_step_rad must be non-zero")
+
+
+@dataclass(frozen=True)
 class Scenarios:
     planar_line: PlanarLine = field(default_factory=PlanarLine)
     planar_force: PlanarForce = field(default_factory=PlanarForce)
     puma_finger_line: PumaFingerLine = field(default_factory=PumaFingerLine)
     puma_finger_force: PumaFingerForce = field(default_factory=PumaFingerForce)
     hand_object: HandObject = field(default_factory=HandObject)
+    dynamic_alpha: DynamicAlpha = field(default_factory=DynamicAlpha)
+    wrist_in_hand: WristInHand = field(default_factory=WristInHand)
+    lambda_matrix: LambdaMatrix = field(default_factory=LambdaMatrix)
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,7 @@ import numpy as np
 from handarm.config import Config
 
 from . import plots
-from .metrics import run_metrics
+from .metrics import COMPARISONS, accelerations, run_metrics
 from .runner import RunLog, run
 from .scenarios import SCENARIOS
 
@@ -37,9 +37,32 @@ def write_csv(log: RunLog, path: Path) -> Path:
     return path
 
 
-def figures(name: str, logs: list[RunLog], out: Path) -> list[Path]:
+def figures(name: str, logs: list[RunLog], out: Path,
+            comparison: dict[str, Any] | None = None) -> list[Path]:
     scenario = SCENARIOS[name]
     made: list[Path] = []
+    if scenario.kind == "capability":
+        made.append(plots.capability(
+            logs, [accelerations(log.qdot, log.spec.params.dt) for log in logs],
+            f"{name}: the report's eq. 20-22 against the dynamic rule ({scenario.figure})",
+            out / "capability.png"))
+        for log in logs:
+            made.append(plots.joints(log, f"{name}: joints, {log.spec.name} rule",
+                                     out / f"joints_{log.spec.name}.png"))
+    if scenario.kind == "partition" and comparison is not None:
+        made.append(plots.partition(comparison["rows"], f"{name}: object motions, "
+                                    "finger-first, per partition", out / "partition.png"))
+        largest = comparison["largest_with_joints_1_3_still"]
+        for log in logs:  # each partition's largest motion done with joints 1-3 still
+            partition, motion = log.spec.name.split(".", 1)
+            if motion in largest.get(partition, {}).values():
+                made.append(plots.grasp(log, f"{name} {log.spec.name}: joints 1-3 still",
+                                        out / f"object_{log.spec.name}.png"))
+    if scenario.kind == "convergence":
+        for case in dict.fromkeys(log.spec.notes for log in logs):
+            made.append(plots.convergence(
+                [log for log in logs if log.spec.notes == case],
+                f"{name} {case}: the error in each task direction", out / f"{case}.png"))
     if scenario.kind in ("line", "force"):
         made.append(plots.task(logs, f"{name}: task space ({scenario.figure})",
                                out / "task.png"))
@@ -69,8 +92,12 @@ def run_scenario(name: str, cfg: Config, out: Path, progress: ProgressFn | None 
         logs.append(log)
         runs[spec.name] = run_metrics(log)
         write_csv(log, out / f"{spec.name}.csv")
-    made = figures(name, logs, out)
+    compare = COMPARISONS.get(SCENARIOS[name].kind)
+    comparison = None if compare is None else compare(cfg, runs)
+    made = figures(name, logs, out, comparison)
     metrics = {"scenario": name, "figure": SCENARIOS[name].figure, "runs": runs,
                "files": sorted(p.name for p in [*made, *out.glob("*.csv")])}
+    if comparison is not None:
+        metrics["comparison"] = comparison
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
     return metrics

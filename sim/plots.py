@@ -174,3 +174,98 @@ def servo(t: np.ndarray, q_cmd: np.ndarray, q_meas: np.ndarray, names: tuple[str
     for ax in axes[-1]:
         ax.set_xlabel("time (s)", fontsize=8)
     return _save(fig, title, path)
+
+
+def _ratio_over_time(values: np.ndarray, limits: np.ndarray) -> np.ndarray:
+    """max over the joints of |values| / limits, per step."""
+    return np.max(np.abs(values) / limits, axis=1)
+
+
+def capability(logs: list[RunLog], accelerations: list[np.ndarray], title: str,
+               path: Path) -> Path:
+    """dynamic-alpha: tracking error, the largest joint velocity and acceleration against
+    their limits (1 = at the limit), and a1, one line per run."""
+    fig, axes = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
+    for log, qddot in zip(logs, accelerations, strict=True):
+        model, label = log.spec.model, f"{log.spec.name} ({log.spec.params.behaviour})"
+        rows = list(model.layout.position)
+        axes[0].plot(log.t, np.linalg.norm(log.x_d[:, rows] - log.x[:, rows], axis=1) * 1e3,
+                     label=label)
+        axes[1].plot(log.t, _ratio_over_time(log.qdot, model.qdot_max), label=label)
+        axes[2].plot(log.t, _ratio_over_time(qddot, model.qddot_max), label=label)
+        axes[3].plot(log.t, log.alpha[:, 0], label=label)
+    axes[0].set_ylabel("|x_d - f(q)| (mm)")
+    axes[1].set_ylabel("max_j |qdot_j| / qdot_max_j")
+    axes[2].set_ylabel("max_j |qddot_j| / qddot_max_j")
+    axes[2].set_yscale("log")
+    axes[3].set_ylabel("a1 (P_F)")
+    axes[3].set_ylim(-0.05, 1.05)
+    axes[3].set_xlabel("time (s)")
+    for ax in axes[1:3]:
+        ax.axhline(1.0, color="k", linestyle=":", linewidth=1.0)
+        ax.annotate("limit", (0.0, 1.0), xycoords=("axes fraction", "data"), fontsize=8,
+                    va="bottom")
+    for ax in axes:
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+    return _save(fig, title, path)
+
+
+def partition(rows: list[dict], title: str, path: Path) -> Path:
+    """wrist-in-hand: per motion, the travel of Puma joints 1-3 and of the whole Puma, and
+    the largest errors, one bar per partition (hatched: not done)."""
+    partitions = list(dict.fromkeys(r["partition"] for r in rows))
+    motions = list(dict.fromkeys(r["motion"] for r in rows))
+    at = {(r["partition"], r["motion"]): r for r in rows}
+    fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+    width = 0.8 / len(partitions)
+    x = np.arange(len(motions))
+    panels = (("joints_1_3_travel_rad", 1.0, "Puma joints 1-3\ntravel (rad)"),
+              ("puma_travel_rad", 1.0, "Puma joints 1-6\ntravel (rad)"),
+              ("max_tracking_error_m", 1e3, "largest position\nerror (mm)"))
+    for i, p in enumerate(partitions):
+        for ax, (key, scale, _) in zip(axes, panels, strict=True):
+            values = [at[p, mo][key] * scale for mo in motions]
+            bars = ax.bar(x + (i - (len(partitions) - 1) / 2) * width, values, width,
+                          label=p, color=f"C{i}")
+            for bar, mo in zip(bars, motions, strict=True):
+                if not at[p, mo]["done"]:
+                    bar.set_hatch("//")
+        for xi, mo in zip(x, motions, strict=True):
+            if at[p, mo]["joints_1_3_still"]:
+                axes[0].annotate("still", (xi + (i - (len(partitions) - 1) / 2) * width, 0.0),
+                                 ha="center", va="bottom", fontsize=7, rotation=90,
+                                 color=f"C{i}")
+    for ax, (_, _, label) in zip(axes, panels, strict=True):
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3, axis="y")
+        ax.legend(fontsize=8)
+    axes[-1].set_xticks(x, motions)
+    axes[-1].set_xlabel("object motion (t: translation, r: rotation)")
+    return _save(fig, title, path)
+
+
+def convergence(logs: list[RunLog], title: str, path: Path) -> Path:
+    """lambda-matrix, one case: the error in each task direction over time (log scale), one
+    panel per lambda matrix; position and distance rows in mm (solid), orientation rows in
+    mrad (dashed), the convergence bounds (0.1 mm, 1 mrad) dotted."""
+    fig, axes = plt.subplots(1, len(logs), figsize=(4.2 * len(logs), 3.8), sharey=True,
+                             squeeze=False)
+    for ax, log in zip(axes[0], logs, strict=True):
+        model = log.spec.model
+        e = np.array([model.task_error(log.x_d[k], log.x[k]) for k in range(len(log.t))])
+        ori = set(model.layout.orientation)
+        for r, name in enumerate(model.task_names):
+            unit = "mrad" if r in ori else "mm"
+            ax.semilogy(log.t, np.maximum(np.abs(e[:, r]) * 1e3, 1e-6),
+                        linestyle="--" if r in ori else "-", linewidth=1.2,
+                        label=f"{name} ({unit})", color=f"C{r}")
+        ax.axhline(0.1, color="k", linestyle=":", linewidth=1.0)
+        ax.axhline(1.0, color="0.5", linestyle=":", linewidth=1.0)
+        ax.set_title(log.spec.params.lambda_matrix, fontsize=10)
+        ax.set_xlabel("time (s)")
+        ax.set_ylim(1e-5, None)
+        ax.grid(alpha=0.3)
+    axes[0, 0].set_ylabel("|e_r| (mm or mrad)")
+    axes[0, -1].legend(fontsize=7, ncol=2)
+    return _save(fig, title, path)

@@ -13,8 +13,11 @@ import numpy as np
 
 from handarm.config import Config
 from handarm.kinematics import models
+from handarm.kinematics.models import Model
+from handarm.kinematics.rotations import matrix_from_rotvec, rotvec_from_matrix
 from handarm.kinematics.solver import Reference
-from handarm.kinematics.trajectory import Segment, line
+from handarm.kinematics.solver_params import LAMBDA_MATRICES, PARTITIONS
+from handarm.kinematics.trajectory import Segment, line, quintic
 
 from .runner import RunSpec
 
@@ -23,23 +26,31 @@ from .runner import RunSpec
 class Scenario:
     name: str
     figure: str  # the report's figures it reproduces
-    kind: str  # line | force | object
+    kind: str  # line | force | object | capability | partition | convergence
     build: Callable[[Config], list[RunSpec]]
 
 
-def _line_runs(cfg: Config, model_name: str, length: float, duration: float, hold: float,
-               direction: tuple[float, ...]) -> list[RunSpec]:
-    model = models.get(model_name)
-    x0 = model.task(model.q0)
-    seg = line(x0, np.asarray(direction), length, duration)
+REPORT_SCHEMES = (("basic", "basic"), ("modified", "finger-first"))
 
-    def reference(t: float, seg: Segment = seg) -> Reference:
+
+def _follow(seg: Segment) -> Callable[[float], Reference]:
+    def reference(t: float) -> Reference:
         x, xdot = seg.at(t)
         return Reference(x=x, xdot=xdot)
 
+    return reference
+
+
+def _line_runs(cfg: Config, model_name: str, length: float, duration: float, hold: float,
+               direction: tuple[float, ...],
+               schemes: tuple[tuple[str, str], ...] = REPORT_SCHEMES) -> list[RunSpec]:
+    """One run per (name, behaviour) along the same line."""
+    model = models.get(model_name)
+    x0 = model.task(model.q0)
+    reference = _follow(line(x0, np.asarray(direction), length, duration))
     return [RunSpec(name=name, model=model, params=replace(cfg.solver, behaviour=behaviour),
                     q0=model.q0, reference=reference, duration=duration + hold)
-            for name, behaviour in (("basic", "basic"), ("modified", "finger-first"))]
+            for name, behaviour in schemes]
 
 
 def planar_line(cfg: Config) -> list[RunSpec]:
@@ -85,18 +96,100 @@ def hand_object(cfg: Config) -> list[RunSpec]:
         ("case3-hand", "finger-only", np.r_[0, 0, 0, 0, 0, 0, s.distance_change_m],
          "grasp triangle change requested under P_H"),
     )
-    runs = []
-    for name, behaviour, delta, notes in cases:
-        seg = Segment(start=x0, goal=x0 + delta, duration=s.duration_s)
+    return [RunSpec(name=name, model=model, params=replace(cfg.solver, behaviour=behaviour),
+                    q0=model.q0, reference=_follow(Segment(x0, x0 + delta, s.duration_s)),
+                    duration=s.duration_s + s.hold_s, notes=notes)
+            for name, behaviour, delta, notes in cases]
 
-        def reference(t: float, seg: Segment = seg) -> Reference:
-            x, xdot = seg.at(t)
-            return Reference(x=x, xdot=xdot)
 
-        runs.append(RunSpec(name=name, model=model,
-                            params=replace(cfg.solver, behaviour=behaviour), q0=model.q0,
-                            reference=reference, duration=s.duration_s + s.hold_s, notes=notes))
-    return runs
+def dynamic_alpha(cfg: Config) -> list[RunSpec]:
+    """Sec. 7's dynamic alpha rule against eq. 20-22 on the same fast Puma-finger line."""
+    s = cfg.scenarios.dynamic_alpha
+    return _line_runs(cfg, "puma-finger", s.length_m, s.duration_s, s.hold_s, s.direction,
+                      (("report", "finger-first"), ("dynamic", "finger-first-dynamic")))
+
+
+def _turned(model: Model, x: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+    """x with its orientation rows turned by the world rotation vector `rotation`."""
+    rows = list(model.layout.orientation)
+    R = matrix_from_rotvec(rotation) @ matrix_from_rotvec(x[rows])
+    out = x.copy()
+    w = np.empty(3)
+    rotvec_from_matrix(np.ascontiguousarray(R), w)
+    out[rows] = w
+    return out
+
+
+def _move(model: Model, x0: np.ndarray, delta: np.ndarray, rotation: np.ndarray,
+          duration: float) -> Callable[[float], Reference]:
+    """x0 moved by `delta` on the rows other than orientation and turned by the world rotation
+    vector `rotation` about a fixed axis, both along the quintic time law: x(t) = x0 +
+    s(t) delta, R(t) = Rot(s(t) rotation) R0 (the orientation rows' rotation vectors are
+    not interpolated: near |w| = pi, as the grasped object's at q0, they wrap)."""
+    ori = list(model.layout.orientation)
+    delta = np.array(delta, dtype=float)
+    delta[ori] = 0.0
+
+    def reference(t: float) -> Reference:
+        s, ds = quintic(t, duration)
+        x = _turned(model, x0 + s * delta, s * rotation)
+        xdot = ds * delta
+        xdot[ori] = ds * rotation  # the geometric rows' angular velocity
+        return Reference(x=x, xdot=xdot)
+
+    return reference
+
+
+def wrist_in_hand(cfg: Config) -> list[RunSpec]:
+    """Sec. 7's wrist in the hand: the object moved by growing translations and rotations,
+    finger-first, under each partition; a run per (partition, motion), named
+    PARTITION.MOTION."""
+    s = cfg.scenarios.wrist_in_hand
+    model = models.get("hand-arm")
+    x0 = model.task(model.q0)
+    direction = np.asarray(s.direction) / np.linalg.norm(s.direction)
+    axis = np.asarray(s.axis) / np.linalg.norm(s.axis)
+    zero = np.zeros(model.m)
+    moves = [(f"t{1e3 * d:g}mm", np.r_[d * direction, np.zeros(model.m - 3)], np.zeros(3))
+             for d in s.translations_m]
+    moves += [(f"r{a:g}deg", zero, np.radians(a) * axis) for a in s.rotations_deg]
+    return [RunSpec(name=f"{partition}.{motion}", model=model,
+                    params=replace(cfg.solver, behaviour="finger-first", partition=partition),
+                    q0=model.q0, reference=_move(model, x0, delta, rotation, s.duration_s),
+                    duration=s.duration_s + s.hold_s, notes=motion)
+            for partition in PARTITIONS for motion, delta, rotation in moves]
+
+
+def lambda_matrix(cfg: Config) -> list[RunSpec]:
+    """Sec. 7's lambda as a matrix against the scalar gain: Puma pose steps (position,
+    orientation, both), a pose line, and hand_object's case2 (the object moved by the arm);
+    a run per (case, lambda_matrix), named CASE.LAMBDA_MATRIX."""
+    s, h = cfg.scenarios.lambda_matrix, cfg.scenarios.hand_object
+    puma, hand_arm = models.get("puma560"), models.get("hand-arm")
+    x0, y0 = puma.task(puma.q0), hand_arm.task(hand_arm.q0)
+    position, rotation = np.asarray(s.position_step_m), np.asarray(s.orientation_step_rad)
+    zero = np.zeros(3)
+
+    def step(dp: np.ndarray, dw: np.ndarray) -> Callable[[float], Reference]:
+        goal = _turned(puma, x0 + np.r_[dp, zero], dw)
+        return lambda t: Reference(x=goal)
+
+    cases = [
+        ("position-step", puma, "basic", step(position, zero), s.step_duration_s),
+        ("orientation-step", puma, "basic", step(zero, rotation), s.step_duration_s),
+        ("pose-step", puma, "basic", step(position, rotation), s.step_duration_s),
+        ("pose-line", puma, "basic",
+         _move(puma, x0, np.r_[s.line_position_m, zero], np.asarray(s.line_rotation_rad),
+               s.line_duration_s), s.line_duration_s + s.hold_s),
+        ("hand-object", hand_arm, "arm-only",
+         _move(hand_arm, y0, np.r_[h.arm_displacement_m, np.zeros(6)], zero, h.duration_s),
+         h.duration_s + h.hold_s),
+    ]
+    return [RunSpec(name=f"{case}.{matrix}", model=model,
+                    params=replace(cfg.solver, behaviour=behaviour, lambda_matrix=matrix),
+                    q0=model.q0, reference=reference, duration=duration, notes=case)
+            for case, model, behaviour, reference, duration in cases
+            for matrix in LAMBDA_MATRICES]
 
 
 SCENARIOS: dict[str, Scenario] = {
@@ -105,5 +198,8 @@ SCENARIOS: dict[str, Scenario] = {
         Scenario("planar-force", "Figs. 9-10", "force", planar_force),
         Scenario("puma-finger-line", "Figs. 11-13", "line", puma_finger_line),
         Scenario("hand-object", "sec. 4.6", "object", hand_object),
+        Scenario("dynamic-alpha", "sec. 7, dynamic alpha rules", "capability", dynamic_alpha),
+        Scenario("wrist-in-hand", "sec. 7, the wrist in the hand", "partition", wrist_in_hand),
+        Scenario("lambda-matrix", "sec. 7, lambda as a matrix", "convergence", lambda_matrix),
     )
 }

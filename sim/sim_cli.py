@@ -44,9 +44,38 @@ def cmd_sim(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(metrics, indent=2))
     else:
-        print(summary([metrics]))
+        print(summary([metrics]) if "comparison" not in metrics
+              else comparison(metrics["comparison"]))
         print(f"wrote {out}/ ({', '.join(metrics['files'])})")
     return 0
+
+
+def comparison(result: dict) -> str:
+    """A sec. 7 scenario's comparison table (metrics.COMPARISONS): lengths in mm, angles in
+    mrad, joint travel in rad."""
+    rows = result["rows"]
+    units = [_unit(k) for k in rows[0]]
+    lines = [table([heading for heading, _ in units],
+                   [[v * scale if isinstance(v, float) else v
+                     for v, (_, scale) in zip(r.values(), units, strict=True)] for r in rows])]
+    for partition, largest in result.get("largest_with_joints_1_3_still", {}).items():
+        lines.append(f"{partition}: largest motions done with joints 1-3 still: "
+                     + ", ".join(f"{kind} {motion}" for kind, motion in largest.items()))
+    return "\n".join(lines)
+
+
+# (a key's ending, its unit, the scale to it), the first that matches: joint travel stays in
+# rad, other angles go to mrad, lengths to mm
+_UNITS = (("travel_rad", "rad", 1.0), ("_m", "mm", 1e3), ("_rad", "mrad", 1e3), ("_s", "s", 1.0))
+
+
+def _unit(key: str) -> tuple[str, float]:
+    """(column heading, scale) of a comparison key, by its unit suffix."""
+    for ending, unit, scale in _UNITS:
+        if key.endswith(ending):
+            name = key[:key.rindex("_")]
+            return f"{name.replace('_', ' ')} {unit}", scale
+    return key.replace("_", " "), 1.0
 
 
 def summary(all_metrics: list[dict]) -> str:
