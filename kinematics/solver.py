@@ -398,17 +398,12 @@ def _descent(J: np.ndarray, e: np.ndarray, K_E: np.ndarray, motion_rows: np.ndar
 
 
 @njit(cache=True)
-def _adaptive_gain(J: np.ndarray, g: np.ndarray, S: np.ndarray, K_E: np.ndarray, dt: float,
-                   step_cap: float, d: np.ndarray) -> float:
-    """Eq. 11 along d = S g (into d), capped at step_cap / (T sigma_max^2) (0: no cap).
-
-    sigma_max^2 is the largest eigenvalue of K^1/2 J S J^T K^1/2, from
-    `linalg.largest_eigenvalue`: the cap needs that one eigenvalue, not all of them.
-    """
+def _line_search(J: np.ndarray, g: np.ndarray, K_E: np.ndarray, dt: float, d: np.ndarray,
+                 ) -> float:
+    """Eq. 11 along d: g^T d / (T (J d)^T K_E (J d)), 0 where J d vanishes."""
     m, n = J.shape
     gd = 0.0
     for c in range(n):
-        d[c] = S[c] * g[c]
         gd += g[c] * d[c]
     denominator = 0.0
     for r in range(m):
@@ -418,8 +413,22 @@ def _adaptive_gain(J: np.ndarray, g: np.ndarray, S: np.ndarray, K_E: np.ndarray,
         denominator += Jd * (K_E[r] * Jd)
     if denominator <= 1e-300:
         return 0.0
-    lam = gd / (dt * denominator)
-    if step_cap > 0.0:
+    return gd / (dt * denominator)
+
+
+@njit(cache=True)
+def _adaptive_gain(J: np.ndarray, g: np.ndarray, S: np.ndarray, K_E: np.ndarray, dt: float,
+                   step_cap: float, d: np.ndarray) -> float:
+    """Eq. 11 along d = S g (into d), capped at step_cap / (T sigma_max^2) (0: no cap).
+
+    sigma_max^2 is the largest eigenvalue of K^1/2 J S J^T K^1/2, from
+    `linalg.largest_eigenvalue`: the cap needs that one eigenvalue, not all of them.
+    """
+    m, n = J.shape
+    for c in range(n):
+        d[c] = S[c] * g[c]
+    lam = _line_search(J, g, K_E, dt, d)
+    if lam > 0.0 and step_cap > 0.0:
         JS = np.empty((m, n))  # J S and K^1/2, formed once for the m (m + 1) / 2 entries
         root_K = np.empty(m)
         for r in range(m):
@@ -485,23 +494,13 @@ def _adaptive_gain_matrix(J: np.ndarray, g: np.ndarray, Ke: np.ndarray, K_E: np.
         return 0.0
     z = np.empty(m)
     cholesky_solve(L, y, z)
-    gd = 0.0
     for c in range(n):
         s = 0.0
         for r in range(m):
             s += A[r, c] * z[r]
         d[c] = s
-        gd += g[c] * s
-    denominator = 0.0
-    for r in range(m):
-        Jd = 0.0
-        for c in range(n):
-            Jd += J[r, c] * d[c]
-        denominator += Jd * (K_E[r] * Jd)
-    if denominator <= 1e-300:
-        return 0.0
-    lam = gd / (dt * denominator)
-    if step_cap > 0.0:
+    lam = _line_search(J, g, K_E, dt, d)
+    if lam > 0.0 and step_cap > 0.0:
         s2 = largest_eigenvalue(G, np.empty(m), np.empty(m))
         lam = min(lam, step_cap * (s2 + damping * damping) / (dt * s2))
     return lam
