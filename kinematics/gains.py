@@ -32,8 +32,7 @@ take over: on a fast line the finger runs into its velocity limit, the solver sc
 step (the arm's share with it), the error grows, and when the finger comes off its limit the
 arm's velocity jumps within a few steps. With qdot_F = (q_F,n - q_F,n-1) / T the finger's
 velocity (the previous step's, from the posture the rule keeps in its LatchState), rho the
-velocity margin,
-u = max_i |qdot_F,i| / qdot_max,i its use of its velocity capability and
+velocity margin, u = max_i |qdot_F,i| / qdot_max,i its use of its velocity capability and
 q_hat = q_F + tau_h qdot_F the posture it would come to rest at if the handover started now
 (an exponential handover of time constant tau_h carries it tau_h |qdot_F| further):
 

@@ -120,7 +120,7 @@ def _turned(model: Model, x: np.ndarray, rotation: np.ndarray) -> np.ndarray:
     return out
 
 
-def _move(model: Model, x0: np.ndarray, delta: np.ndarray, rotation: np.ndarray,
+def pose_motion(model: Model, x0: np.ndarray, delta: np.ndarray, rotation: np.ndarray,
           duration: float) -> Callable[[float], Reference]:
     """x0 moved by `delta` on the rows other than orientation and turned by the world rotation
     vector `rotation` about a fixed axis, both along the quintic time law: x(t) = x0 +
@@ -155,7 +155,7 @@ def wrist_in_hand(cfg: Config) -> list[RunSpec]:
     moves += [(f"r{a:g}deg", zero, np.radians(a) * axis) for a in s.rotations_deg]
     return [RunSpec(name=f"{partition}.{motion}", model=model,
                     params=replace(cfg.solver, behaviour="finger-first", partition=partition),
-                    q0=model.q0, reference=_move(model, x0, delta, rotation, s.duration_s),
+                    q0=model.q0, reference=pose_motion(model, x0, delta, rotation, s.duration_s),
                     duration=s.duration_s + s.hold_s, notes=motion)
             for partition in PARTITIONS for motion, delta, rotation in moves]
 
@@ -179,10 +179,10 @@ def lambda_matrix(cfg: Config) -> list[RunSpec]:
         ("orientation-step", puma, "basic", step(zero, rotation), s.step_duration_s),
         ("pose-step", puma, "basic", step(position, rotation), s.step_duration_s),
         ("pose-line", puma, "basic",
-         _move(puma, x0, np.r_[s.line_position_m, zero], np.asarray(s.line_rotation_rad),
+         pose_motion(puma, x0, np.r_[s.line_position_m, zero], np.asarray(s.line_rotation_rad),
                s.line_duration_s), s.line_duration_s + s.hold_s),
         ("hand-object", hand_arm, "arm-only",
-         _move(hand_arm, y0, np.r_[h.arm_displacement_m, np.zeros(6)], zero, h.duration_s),
+         pose_motion(hand_arm, y0, np.r_[h.arm_displacement_m, np.zeros(6)], zero, h.duration_s),
          h.duration_s + h.hold_s),
     ]
     return [RunSpec(name=f"{case}.{matrix}", model=model,

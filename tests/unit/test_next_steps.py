@@ -3,14 +3,19 @@ the dynamic-alpha, wrist-in-hand and lambda-matrix scenarios."""
 
 from __future__ import annotations
 
+import itertools
 import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from handarm import config
+from handarm.kinematics import models
+from handarm.kinematics.rotations import matrix_from_rotvec
 from handarm.sim.experiment import run_scenario
+from handarm.sim.scenarios import pose_motion
 from handarm.sim.sim_cli import comparison
 
 CHATTER_MAX = 0.01
@@ -91,3 +96,21 @@ def test_lambda_matrix_converges_at_least_twice_as_fast_at_the_same_step_bound(r
         assert runs[f"{case}.full"]["max_tracking_error_m"] < 0.01 * lag
     assert runs["pose-line.scalar"]["max_orientation_error_rad"] > 0.01
     assert runs["pose-line.full"]["max_orientation_error_rad"] < 1e-4
+
+
+def test_a_turn_of_the_grasped_object_is_about_a_fixed_axis_without_wrapping() -> None:
+    """The object's rotation vector at q0 has |w| = pi: the reference turns it by composition
+    (R(t) = Rot(s(t) theta a) R0), every sample a small step from the last, the last one
+    theta from the first about a."""
+    m = models.get("hand-arm")
+    x0 = m.task(m.q0)
+    assert np.linalg.norm(x0[3:6]) == pytest.approx(np.pi)
+    rotation = np.radians(20.0) * np.array([1.0, 0.0, 0.0])
+    reference = pose_motion(m, x0, np.zeros(m.m), rotation, 1.0)
+    xs = [reference(t).x for t in np.linspace(0.0, 1.0, 101)]
+    steps = [np.linalg.norm(m.task_error(b, a)[3:6]) for a, b in itertools.pairwise(xs)]
+    assert max(steps) < 0.01  # a quintic's largest step of 0.35 rad in 100: 6.5 mrad
+    turned = matrix_from_rotvec(xs[-1][3:6]) @ matrix_from_rotvec(x0[3:6]).T
+    np.testing.assert_allclose(turned, matrix_from_rotvec(rotation), atol=1e-12)
+    np.testing.assert_allclose(xs[-1][:3], x0[:3])
+    np.testing.assert_allclose(xs[-1][6:], x0[6:])
