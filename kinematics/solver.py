@@ -23,6 +23,17 @@
    default step_cap = 1 the cap always binds: the step is the largest gain for which no task
    mode overshoots, recomputed from J_n at every step; eq. 11 itself acts for step_cap in
    (1, 2) or 0 (off) and for a non-identity S.
+   Lambda as a joint-space matrix (sec. 7; `lambda_matrix`, adaptive mode only):
+   qdot_A = lambda_n Lambda_n J^T K_E e, lambda_n eq. 11 along Lambda_n g capped at
+   step_cap / (T mu_max), mu_max the largest eigenvalue of K^1/2 J Lambda_n J^T K^1/2 (the
+   same no-overshoot bound). diagonal: Lambda_n = diag(J^T K_E J)^-1, eq. 11's S_n
+   recomputed from J_n at every step (each joint's column normalised); full: Lambda_n =
+   (J^T K_E J + delta^2 I)^-1, every task mode well above delta at the same rate
+   (`_adaptive_gain_matrix`). K_E (with l) weighs the task rows, Lambda the joints: the
+   scalar gain's slowest mode converges at lambda_n s_min^2 = step_cap s_min^2 / (T
+   s_max^2), which l trades between the position and the orientation rows but cannot lift
+   for both; the full matrix removes the ratio, and with it l's effect on convergence
+   (J^T K^1/2 (K^1/2 J J^T K^1/2)^-1 K^1/2 = J^T (J J^T)^-1 for delta -> 0).
 3. Stuck (end of sec. 3): |J^T K_E e| <= stuck_ratio |J|_F |K_E e| while |e| > stuck_error_m,
    i.e. K_E e in Null(J^T). It is left by a joint-space move of `escape_speed` rad/s along the
    right singular vector of the smallest task singular value (the direction that changes the
@@ -32,6 +43,8 @@
    `projectors.py`); J_F^+ and J_P^+ are damped only below `sigma_threshold` (reported).
    Above it (the usual case) they are exact and only applied to the vectors at hand through a
    QR factorisation; below it the terms come from the explicit SVD-based damped inverses.
+   `params.partition` says which joints P_F blocks (`arm_blocking_split`): the model's arm,
+   or with wrist-in-hand Puma joints 1-3 alone, the wrist moving with the hand.
 5. Velocity limits: the whole step is scaled by one scalar <= 1 (S_n alone cannot enforce them:
    lambda_n(c S) = lambda_n(S) / c); then joints are clipped so q + T qdot stays inside the
    limits (reported as `limited`; it breaks exactness, so it is the last line, not a control).
@@ -60,10 +73,10 @@ import numpy as np
 from numba import njit
 
 from . import gains, projectors
-from .linalg import damped_pinv, largest_eigenvalue
+from .linalg import cholesky, cholesky_solve, damped_pinv, largest_eigenvalue
 from .models.base import Model, ModelData, TaskKind, TaskLayout, evaluate
 from .rotations import orientation_error
-from .solver_params import LAMBDA_MODES, SolverParams
+from .solver_params import LAMBDA_MATRICES, LAMBDA_MODES, PARTITIONS, SolverParams
 
 
 @dataclass(frozen=True)
@@ -114,20 +127,22 @@ _record = tuple.__new__
 # every number of the step: a header of sizes and offsets at the start of `tables`, then the
 # arrays below, each at the offset the header gives (`make_workspace` lays them out).
 (_KIND, _N, _TIPS, _M, _ARM_N, _FINGER_N, _POINT_N, _ORIENTATION, _ORIENTATION_ROWS, _FUSED,
- # in `tables`: the model's indices (ancestor: K x n, 0/1)
- _PARENT, _TIP_PARENT, _ANCESTOR, _POINT_AXES, _ARM, _FINGER,
+ _PF_ARM_N, _PF_HAND_N, _PF_SPLIT,
+ # in `tables`: the model's indices (ancestor: K x n, 0/1), P_F's blocks (`arm_blocking_split`)
+ _PARENT, _TIP_PARENT, _ANCESTOR, _POINT_AXES, _ARM, _FINGER, _PF_ARM, _PF_HAND,
  # in `work`: the model's constants, the gains (scalars, diagonals of K_E and S), the buffers
  _DH, _ALPHA_TRIG, _PRE, _TIP_TOOL, _QLIM, _QDOT_MAX, _FINGER_Q0, _FINGER_THRESHOLD,
  _FINGER_QLIM, _GAIN, _K_E, _S, _JOINT_AXES, _FRAMES, _TIP_FRAMES, _X, _J, _KE, _G, _DIRECTION,
- _QDOT_A, _RATE) = range(38)
-_HEADER = 38
+ _QDOT_A, _RATE) = range(43)
+_HEADER = 43
 # The gains' scalars, at `_GAIN` in `work`: the solver's, then the gain policy's (its kind,
 # a constant policy's alphas, eq. 20-22's parameters).
 (_DT, _MODE, _LAM, _STEP_CAP, _STUCK_RATIO, _STUCK_ERROR, _SIGMA_THRESHOLD, _POSTURE_GAIN,
- _VELOCITY_LIMITS, _K_F, _FORCE_KI, _FORCE_LEAD, _POLICY, _A1, _A2, _A3, _E_MAX, _MU, _NU,
- _BETA, _GAMMA, _HANDOVER) = range(22)
-_GAINS = 22
+ _VELOCITY_LIMITS, _K_F, _FORCE_KI, _FORCE_LEAD, _LAMBDA_MATRIX, _LAMBDA_DAMPING, _POLICY, _A1,
+ _A2, _A3, _E_MAX, _MU, _NU, _BETA, _GAMMA, _HANDOVER) = range(24)
+_GAINS = 24
 _ADAPTIVE = LAMBDA_MODES.index("adaptive")
+_SCALAR, _DIAGONAL, _FULL = (LAMBDA_MATRICES.index(k) for k in ("scalar", "diagonal", "full"))
 # The gain policy: a Python call between the two compiled calls, or evaluated inside one.
 _PYTHON_POLICY, _CONSTANT_POLICY, _FINGER_FIRST = range(3)
 
@@ -191,15 +206,20 @@ class Workspace:
     qdot_max: np.ndarray
     n: int
     m: int
+    partition: str  # the partition P_F's blocks (in `tables` too) were packed for
+    pf_arm: np.ndarray  # the joints P_F blocks
+    pf_hand: np.ndarray  # the joints P_F moves
     finger: np.ndarray
     finger_threshold: np.ndarray  # (2, n_f) eq. 20 thresholds of the finger joints
     finger_qlim: np.ndarray  # (2, n_f)
     finger_q0: np.ndarray  # (n_f,) eq. 19's default q_Fd: the model's start posture
+    finger_qdot_max: np.ndarray  # (n_f,)
+    arm_response_s: float  # tau_a of the dynamic alpha rule (gains.py)
     null_space: bool  # the model has arm and finger joints: the alpha terms apply
     params: SolverParams | None = None  # what `gains` and the fields below were packed from
     policy: gains.GainPolicy | None = None
     compiled_policy: bool = False  # a Constant or finger_first: evaluated in the compiled call
-    policy_constants: tuple[float, ...] = ()  # GainInputs' fields after e_norm
+    policy_constants: tuple[float | np.ndarray, ...] = ()  # GainInputs' fields after e_norm
     feedforward: bool = False
 
 
@@ -223,7 +243,33 @@ def _lay_out(header: np.ndarray, parts: list[tuple[int, np.ndarray | int]], star
     return out
 
 
-def make_workspace(model: Model) -> Workspace:
+def arm_blocking_split(model: Model, partition: str) -> tuple[np.ndarray, np.ndarray]:
+    """(the joints P_F blocks, the joints it moves) under `partition` (PARTITIONS).
+
+    standard: the model's arm and hand. wrist-in-hand (sec. 7, "the arm would have only the
+    responsibility to position the hand"): P_F / P_H blocks Puma joints 1-3 alone, and the
+    wrist (joints 4-6) moves with the hand, J_F = [J_wrist  J_H] in eq. 15 (3 x 6 for
+    puma-finger, 9 x 12 for hand-arm: full row rank, so P_F stays exact). P_P and eq. 19
+    keep the model's split: blocking the fingers leaves the whole Puma to carry the task
+    (three joints cannot orient the object, and eq. 18 would lose its exactness), and the
+    fingers alone have eq. 20's thresholds and a start posture to return to.
+    """
+    if partition not in PARTITIONS:
+        raise ValueError(f"unknown partition {partition!r}; known: {', '.join(PARTITIONS)}")
+    if partition == "standard":
+        return model.arm, model.finger
+    if not (len(model.wrist) and len(model.finger)):
+        raise ValueError(f"partition {partition} needs an arm with a wrist and a hand "
+                         f"(puma-finger, hand-arm); model {model.name} has "
+                         f"{'no wrist' if not len(model.wrist) else 'no hand'}")
+    return (np.setdiff1d(model.arm, model.wrist),
+            np.concatenate([model.wrist, model.finger]))
+
+
+def make_workspace(model: Model, partition: str = "standard") -> Workspace:
+    """The workspace of `model`, P_F's blocks as `partition` says (a step re-packs it for its
+    params' partition)."""
+    pf_arm, pf_hand = arm_blocking_split(model, partition)
     n, m, k, nf = model.n, model.m, len(model.tip_parent), len(model.finger)
     layout = model.layout
     orientation = layout.orientation
@@ -232,8 +278,10 @@ def make_workspace(model: Model) -> Workspace:
     fused = type(model).kinematics is Model.kinematics
     header = np.zeros(_HEADER, dtype=np.int64)
     header[[_KIND, _N, _TIPS, _M, _ARM_N, _FINGER_N, _POINT_N, _ORIENTATION, _ORIENTATION_ROWS,
-            _FUSED]] = (int(model.kind), n, k, m, len(model.arm), nf, len(layout.position),
-                        orientation[0] if orientation else 0, len(orientation), fused)
+            _FUSED, _PF_ARM_N, _PF_HAND_N, _PF_SPLIT]] = (
+        int(model.kind), n, k, m, len(model.arm), nf, len(layout.position),
+        orientation[0] if orientation else 0, len(orientation), fused, len(pf_arm),
+        len(pf_hand), partition != "standard")
     work = _lay_out(header, [
         (_DH, model.dh), (_ALPHA_TRIG, model.alpha_trig), (_PRE, model.pre),
         (_TIP_TOOL, model.tip_tool), (_QLIM, model.qlim), (_QDOT_MAX, model.qdot_max),
@@ -247,7 +295,7 @@ def make_workspace(model: Model) -> Workspace:
         (_PARENT, model.parent), (_TIP_PARENT, model.tip_parent),
         (_ANCESTOR, model.ancestor.astype(np.int64)),
         (_POINT_AXES, np.asarray(layout.position, dtype=np.int64)), (_ARM, model.arm),
-        (_FINGER, model.finger)], _HEADER, np.int64)
+        (_FINGER, model.finger), (_PF_ARM, pf_arm), (_PF_HAND, pf_hand)], _HEADER, np.int64)
     tables[:_HEADER] = header
 
     def view(at: int, *shape: int) -> np.ndarray:
@@ -260,10 +308,15 @@ def make_workspace(model: Model) -> Workspace:
         data=data, fused=fused, tables=_read_only(tables), work=work,
         gains=view(_GAIN, _GAINS + m + n), x=x, J=J, Ke=view(_KE, m), g=view(_G, n),
         qdot_A=view(_QDOT_A, n), rate=view(_RATE, nf), qlim=view(_QLIM, 2, n),
-        qdot_max=view(_QDOT_MAX, n), n=n, m=m, finger=model.finger,
+        qdot_max=view(_QDOT_MAX, n), n=n, m=m, partition=partition, pf_arm=_read_only(pf_arm),
+        pf_hand=_read_only(pf_hand), finger=model.finger,
         finger_threshold=_read_only(model.threshold[:, model.finger]),
         finger_qlim=_read_only(model.qlim[:, model.finger]),
-        finger_q0=view(_FINGER_Q0, nf), null_space=len(model.arm) > 0 and nf > 0)
+        finger_q0=view(_FINGER_Q0, nf),
+        finger_qdot_max=_read_only(model.qdot_max[model.finger]),
+        arm_response_s=float(np.max(model.qdot_max[model.arm] / model.qddot_max[model.arm],
+                                    initial=0.0)),
+        null_space=len(model.arm) > 0 and nf > 0)
 
 
 @lru_cache(maxsize=64)
@@ -276,16 +329,23 @@ def _task_stiffness(layout: TaskLayout, K_E: float, orientation_length_m: float)
 
 
 def _use_params(model: Model, ws: Workspace, params: SolverParams) -> None:
-    """Pack `params` into the workspace (once per SolverParams object)."""
+    """Pack `params` into the workspace (once per SolverParams object); another partition
+    re-packs the whole workspace (the index arrays and the buffers sized by them)."""
+    if params.partition != ws.partition:
+        fresh = make_workspace(model, params.partition)
+        for name in Workspace.__slots__:
+            setattr(ws, name, getattr(fresh, name))
     S = np.ones(model.n) if params.S is None else np.asarray(params.S, dtype=float)
     if S.shape != (model.n,):
         raise ValueError(f"S has {S.size} entries, model {model.name} has {model.n} joints")
     scalars = np.zeros(_GAINS)
     scalars[[_DT, _MODE, _LAM, _STEP_CAP, _STUCK_RATIO, _STUCK_ERROR, _SIGMA_THRESHOLD,
-             _POSTURE_GAIN, _VELOCITY_LIMITS, _K_F, _FORCE_KI, _FORCE_LEAD]] = (
+             _POSTURE_GAIN, _VELOCITY_LIMITS, _K_F, _FORCE_KI, _FORCE_LEAD, _LAMBDA_MATRIX,
+             _LAMBDA_DAMPING]] = (
         params.dt, LAMBDA_MODES.index(params.lambda_mode), params.lam, params.step_cap,
         params.stuck_ratio, params.stuck_error_m, params.sigma_threshold, params.posture_gain,
-        float(params.velocity_limits), params.K_F, params.force_ki, params.force_lead_m)
+        float(params.velocity_limits), params.K_F, params.force_ki, params.force_lead_m,
+        LAMBDA_MATRICES.index(params.lambda_matrix), params.lambda_damping)
     K_E = _task_stiffness(model.layout, params.K_E, params.orientation_length_m)
     policy = gains.policy(params.behaviour)
     kind, alphas = _PYTHON_POLICY, (0.0, 0.0, 0.0)
@@ -300,7 +360,8 @@ def _use_params(model: Model, ws: Workspace, params: SolverParams) -> None:
     ws.policy = policy
     ws.compiled_policy = kind != _PYTHON_POLICY
     ws.policy_constants = (params.e_max, params.mu, params.nu, params.beta, params.gamma,
-                           params.handover_time_s, params.dt)
+                           params.handover_time_s, params.dt, ws.finger_qdot_max,
+                           ws.arm_response_s, params.velocity_margin)
     ws.feedforward = params.lambda_mode == "feedforward"
     ws.params = params
 
@@ -337,17 +398,12 @@ def _descent(J: np.ndarray, e: np.ndarray, K_E: np.ndarray, motion_rows: np.ndar
 
 
 @njit(cache=True)
-def _adaptive_gain(J: np.ndarray, g: np.ndarray, S: np.ndarray, K_E: np.ndarray, dt: float,
-                   step_cap: float, d: np.ndarray) -> float:
-    """Eq. 11 along d = S g (into d), capped at step_cap / (T sigma_max^2) (0: no cap).
-
-    sigma_max^2 is the largest eigenvalue of K^1/2 J S J^T K^1/2, from
-    `linalg.largest_eigenvalue`: the cap needs that one eigenvalue, not all of them.
-    """
+def _line_search(J: np.ndarray, g: np.ndarray, K_E: np.ndarray, dt: float, d: np.ndarray,
+                 ) -> float:
+    """Eq. 11 along d: g^T d / (T (J d)^T K_E (J d)), 0 where J d vanishes."""
     m, n = J.shape
     gd = 0.0
     for c in range(n):
-        d[c] = S[c] * g[c]
         gd += g[c] * d[c]
     denominator = 0.0
     for r in range(m):
@@ -357,8 +413,22 @@ def _adaptive_gain(J: np.ndarray, g: np.ndarray, S: np.ndarray, K_E: np.ndarray,
         denominator += Jd * (K_E[r] * Jd)
     if denominator <= 1e-300:
         return 0.0
-    lam = gd / (dt * denominator)
-    if step_cap > 0.0:
+    return gd / (dt * denominator)
+
+
+@njit(cache=True)
+def _adaptive_gain(J: np.ndarray, g: np.ndarray, S: np.ndarray, K_E: np.ndarray, dt: float,
+                   step_cap: float, d: np.ndarray) -> float:
+    """Eq. 11 along d = S g (into d), capped at step_cap / (T sigma_max^2) (0: no cap).
+
+    sigma_max^2 is the largest eigenvalue of K^1/2 J S J^T K^1/2, from
+    `linalg.largest_eigenvalue`: the cap needs that one eigenvalue, not all of them.
+    """
+    m, n = J.shape
+    for c in range(n):
+        d[c] = S[c] * g[c]
+    lam = _line_search(J, g, K_E, dt, d)
+    if lam > 0.0 and step_cap > 0.0:
         JS = np.empty((m, n))  # J S and K^1/2, formed once for the m (m + 1) / 2 entries
         root_K = np.empty(m)
         for r in range(m):
@@ -373,6 +443,66 @@ def _adaptive_gain(J: np.ndarray, g: np.ndarray, S: np.ndarray, K_E: np.ndarray,
                     s += JS[r, c] * J[k, c]
                 A[r, k] = root_K[r] * s * root_K[k]
         lam = min(lam, step_cap / (dt * largest_eigenvalue(A, np.empty(m), np.empty(m))))
+    return lam
+
+
+@njit(cache=True)
+def _jacobi_weights(J: np.ndarray, K_E: np.ndarray) -> np.ndarray:
+    """The diagonal Lambda_n: 1 / (J^T K_E J)_jj, 0 for a joint whose column is ~0."""
+    m, n = J.shape
+    c = np.zeros(n)
+    for j in range(n):
+        for r in range(m):
+            c[j] += K_E[r] * J[r, j] * J[r, j]
+    floor = 1e-12 * c.max()
+    for j in range(n):
+        c[j] = 1.0 / c[j] if c[j] > floor else 0.0
+    return c
+
+
+@njit(cache=True)
+def _adaptive_gain_matrix(J: np.ndarray, g: np.ndarray, Ke: np.ndarray, K_E: np.ndarray,
+                          dt: float, step_cap: float, damping: float, d: np.ndarray) -> float:
+    """Eq. 11 along d = Lambda_n g (into d) with the full Lambda_n = (J^T K J + delta^2 I)^-1,
+    capped at step_cap / (T mu_max), mu_max the largest eigenvalue of K^1/2 J Lambda_n J^T
+    K^1/2 (0: no cap).
+
+    With A = K^1/2 J, d = A^T (A A^T + delta^2 I)^-1 K^1/2 e (push-through: m x m, not
+    n x n, and J^T K J's null space never inverted) and K^1/2 J Lambda_n J^T K^1/2 =
+    A A^T (A A^T + delta^2 I)^-1, whose eigenvalues are s^2 / (s^2 + delta^2) for the
+    singular values s of A: mu_max = s_max^2 / (s_max^2 + delta^2). Every task mode with
+    s >> delta then gets the same share of the step, the largest one's.
+    """
+    m, n = J.shape
+    A = np.empty((m, n))
+    y = np.empty(m)
+    for r in range(m):
+        root = math.sqrt(K_E[r])
+        y[r] = Ke[r] / root  # K^1/2 e
+        for c in range(n):
+            A[r, c] = root * J[r, c]
+    G = np.empty((m, m))
+    for r in range(m):
+        for k in range(r + 1):
+            s = 0.0
+            for c in range(n):
+                s += A[r, c] * A[k, c]
+            G[r, k] = s
+    L = np.empty((m, m))
+    if not cholesky(G, damping * damping, L):
+        d[:] = 0.0
+        return 0.0
+    z = np.empty(m)
+    cholesky_solve(L, y, z)
+    for c in range(n):
+        s = 0.0
+        for r in range(m):
+            s += A[r, c] * z[r]
+        d[c] = s
+    lam = _line_search(J, g, K_E, dt, d)
+    if lam > 0.0 and step_cap > 0.0:
+        s2 = largest_eigenvalue(G, np.empty(m), np.empty(m))
+        lam = min(lam, step_cap * (s2 + damping * damping) / (dt * s2))
     return lam
 
 
@@ -450,8 +580,14 @@ def _front_kernel(tables: np.ndarray, work: np.ndarray, q: np.ndarray, x_ref: np
     # Stuck: K_E e in Null(J^T).
     stuck = (full_e_norm > gain[_STUCK_ERROR]
              and g_norm <= gain[_STUCK_RATIO] * J_norm * Ke_norm)
-    if gain[_MODE] == _ADAPTIVE:
+    if gain[_MODE] == _ADAPTIVE and gain[_LAMBDA_MATRIX] == _SCALAR:
         lam = _adaptive_gain(J, g, S, K_E, gain[_DT], gain[_STEP_CAP], direction)
+    elif gain[_MODE] == _ADAPTIVE and gain[_LAMBDA_MATRIX] == _DIAGONAL:
+        lam = _adaptive_gain(J, g, _jacobi_weights(J, K_E), K_E, gain[_DT], gain[_STEP_CAP],
+                             direction)
+    elif gain[_MODE] == _ADAPTIVE:
+        lam = _adaptive_gain_matrix(J, g, Ke, K_E, gain[_DT], gain[_STEP_CAP],
+                                    gain[_LAMBDA_DAMPING], direction)
     else:
         lam = gain[_LAM]
         direction[:] = g
@@ -526,8 +662,20 @@ def _back_kernel(tables: np.ndarray, work: np.ndarray, q: np.ndarray, out: np.nd
         posture_gain = gain[_POSTURE_GAIN]
         for i in range(nf):
             rate[i] = posture_gain * (q_Fd[i] - q[finger[i]])
-        if not projectors.add_null_space_terms(J, qdot_A, arm, finger, a1, a2, a3, rate,
-                                               gain[_SIGMA_THRESHOLD], qdot):
+        threshold = gain[_SIGMA_THRESHOLD]
+        if tables[_PF_SPLIT] and a1 > 0.0:  # P_F on its own blocks, into a copy: a damped
+            # inverse in either call leaves qdot (= qdot_A) to the caller untouched
+            pf_arm = _ints(tables, _PF_ARM, tables[_PF_ARM_N])
+            pf_hand = _ints(tables, _PF_HAND, tables[_PF_HAND_N])
+            terms = qdot.copy()
+            if not (projectors.add_null_space_terms(J, qdot_A, pf_arm, pf_hand, a1, 0.0, 0.0,
+                                                    rate, threshold, terms)
+                    and projectors.add_null_space_terms(J, qdot_A, arm, finger, 0.0, a2, a3,
+                                                        rate, threshold, terms)):
+                return _DAMPED, 1.0, False
+            qdot[:] = terms
+        elif not projectors.add_null_space_terms(J, qdot_A, arm, finger, a1, a2, a3, rate,
+                                                 threshold, qdot):
             return _DAMPED, 1.0, False
     if stuck:
         for i in range(n):
@@ -641,15 +789,17 @@ def _step_force(tables: np.ndarray, work: np.ndarray, q: np.ndarray, x_ref: np.n
 
 
 def _add_damped_null_space_terms(J: np.ndarray, qdot_A: np.ndarray, arm: np.ndarray,
-                                 finger: np.ndarray, alphas: gains.Alphas, rate: np.ndarray,
-                                 params: SolverParams, qdot: np.ndarray) -> bool:
-    """Step 4 near a singularity of J_F or J_P, from the explicit damped inverses (SVD)."""
+                                 finger: np.ndarray, pf_arm: np.ndarray, pf_hand: np.ndarray,
+                                 alphas: gains.Alphas, rate: np.ndarray, params: SolverParams,
+                                 qdot: np.ndarray) -> bool:
+    """Step 4 near a singularity of J_F or J_P, from the explicit damped inverses (SVD); P_F
+    on its own blocks (`arm_blocking_split`)."""
     a1, a2, a3 = alphas
     damped = False
     if a1 > 0.0:
-        JF = damped_pinv(J[:, finger], params.sigma_threshold, params.damping_max)
+        JF = damped_pinv(J[:, pf_hand], params.sigma_threshold, params.damping_max)
         damped |= JF.damped
-        qdot += a1 * projectors.arm_blocking_term(J, qdot_A, arm, finger, JF.matrix)
+        qdot += a1 * projectors.arm_blocking_term(J, qdot_A, pf_arm, pf_hand, JF.matrix)
     if a2 > 0.0 or a3 > 0.0:
         JP = damped_pinv(J[:, arm], params.sigma_threshold, params.damping_max)
         damped |= JP.damped
@@ -736,7 +886,7 @@ def step(model: Model, state: SolverState, q: np.ndarray, reference: Reference,
         status, _, _, _, a1, a2, a3, latched, alpha1, scale, limited = result
         alphas = (a1, a2, a3)
         if latched:
-            latch = _record(gains.LatchState, (True, alpha1))
+            latch = _record(gains.LatchState, (True, alpha1, None))
     else:
         if ws.feedforward and reference.xdot is not None:
             g = ws.g
@@ -766,7 +916,8 @@ def step(model: Model, state: SolverState, q: np.ndarray, reference: Reference,
     if status:
         if status == _DAMPED:
             damped = _add_damped_null_space_terms(ws.J, ws.qdot_A, model.arm, model.finger,
-                                                  alphas, ws.rate, params, qdot)
+                                                  ws.pf_arm, ws.pf_hand, alphas, ws.rate,
+                                                  params, qdot)
             if escape is not None:
                 qdot += escape
             scale, limited = _limit(qdot, q, ws.qlim, ws.qdot_max, params.dt,
@@ -819,4 +970,5 @@ def integrate(q: np.ndarray, qdot: np.ndarray, dt: float) -> np.ndarray:
 
 
 __all__ = ["Diagnostics", "Reference", "SolverParams", "SolverState", "Workspace",
-           "initial_state", "integrate", "make_workspace", "step", "warm_up"]
+           "arm_blocking_split", "initial_state", "integrate", "make_workspace", "step",
+           "warm_up"]
