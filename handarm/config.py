@@ -170,6 +170,18 @@ class Realtime:
 
 
 @dataclass(frozen=True)
+class Record:
+    """`handarm record`: the robot's 3D scene (deploy/record/scene.py) beside the bus's
+    channels, at `scene_hz` (decimated from the system states, 250 Hz); 0: no scene."""
+
+    scene_hz: float = 30.0
+
+    def __post_init__(self) -> None:
+        _require(self.scene_hz == 0 or 1 <= self.scene_hz <= 250,
+                 f"scene_hz must be 0 (no scene) or within 1-250, got {self.scene_hz}")
+
+
+@dataclass(frozen=True)
 class Config:
     solver: SolverParams = field(default_factory=SolverParams)
     emulator: EmulatorParams = field(default_factory=EmulatorParams)
@@ -177,6 +189,7 @@ class Config:
     bus: Bus = field(default_factory=Bus)
     faults: Faults = field(default_factory=Faults)
     realtime: Realtime = field(default_factory=Realtime)
+    record: Record = field(default_factory=Record)
     world: World = field(default_factory=World)
     scenarios: Scenarios = field(default_factory=Scenarios)
 

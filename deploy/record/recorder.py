@@ -11,7 +11,11 @@ and publish time = receive time and sequence = the header's seq (modulo 2^32: MC
 `invalid` (with the codec's reason); a payload that is not a msgpack map is counted
 `undecodable` and not written. Per channel and per sender it counts sequence gaps,
 stale/duplicate and new-epoch messages
-(`codec.SeqTracker`). On every exit path it drains what is queued, writes the counts (metadata
+(`codec.SeqTracker`). Beside them, the writer adds the robot's 3D scene (scene.py: Foxglove's
+frame transforms and scene entities, from the system states, forces, diagnostics and tasks it
+writes) on channels of their own, at `record.scene_hz`: its work is the writer's, never the
+reception's (docs/measurements.md, "CPU per process"). On every exit path it drains what is
+queued, writes the counts (metadata
 record `reader.METADATA` and the sidecar FILE.mcap.json), finishes the file (summary and
 indexes) and closes the session.
 """
@@ -29,6 +33,7 @@ import os
 import re
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -48,6 +53,11 @@ from handarm.runtime import log, realtime
 from handarm.runtime.signals import StopFlag
 
 from . import reader
+from .scene import CHANNELS as SCENE_CHANNELS
+from .scene import Scene, SceneMessage
+from .scene import from_config as scene_from_config
+from .scene import json_schema as scene_json_schema
+from .scene import topic as scene_topic
 
 ROLE = "recorder"
 # zstd (mcap's default): about half lz4's file for about 1 % of a core at the system's rate
@@ -100,6 +110,7 @@ class _Channel:
     decoded: codec.DecodeStats = field(default_factory=codec.DecodeStats)
     new_epochs: int = 0
     senders: dict[str, _Sender] = field(default_factory=dict)
+    scene_input: Callable[[Any, int], None] | None = None  # what the scene takes from it
 
     def stats(self) -> dict[str, Any]:
         return {"schema": self.schema.name, "messages": self.messages, "bytes": self.bytes,
@@ -136,7 +147,8 @@ def _jsonable(x: Any) -> Any:
 class Recorder:
     """Queues what the subscriptions receive; `drain` writes it to the MCAP writer."""
 
-    def __init__(self, deployment: str, writer: Writer, max_queue: int = MAX_QUEUE) -> None:
+    def __init__(self, deployment: str, writer: Writer, max_queue: int = MAX_QUEUE,
+                 scene: Scene | None = None) -> None:
         self.deployment = deployment
         self.writer = writer
         self.queue: collections.deque[tuple[str, bytes, int]] = collections.deque(
@@ -147,6 +159,13 @@ class Recorder:
         self._streams = [(_pattern(k), s) for k, s in self.key_expressions()]
         self._channels: dict[str, _Channel] = {}
         self._schema_ids: dict[str, int] = {}
+        self.scene = scene
+        self._scene_channels: dict[str, list[int]] = {}  # name -> [channel id, messages, bytes]
+        self._scene_inputs: dict[str, Callable[[Any, int], None]] = {} if scene is None else {
+            msg.SYSTEM_STATE.name: self._scene_state,
+            msg.FILTERED_FORCES.name: lambda m, _: scene.forces(m.tips),
+            msg.SOLVER_DIAGNOSTICS.name: lambda m, _: scene.diag(m.task, m.x_d),
+            msg.OPERATOR_COMMAND.name: lambda m, _: scene.command(m.command, m.argument)}
 
     def key_expressions(self) -> list[tuple[str, keys.Stream]]:
         """(key expression, stream) of every message stream the recorder subscribes to."""
@@ -192,7 +211,8 @@ class Recorder:
                 assert stream.schema is not None  # key_expressions leaves tokens out
                 # handarm/<deployment>/ctrl/<controller>/...: the deployment is one segment
                 controller = key.split("/")[3] if stream.per_controller else None
-                return _Channel(stream.schema, msg.CONTROLLER_JOINTS.get(controller or ""))
+                return _Channel(stream.schema, msg.CONTROLLER_JOINTS.get(controller or ""),
+                                scene_input=self._scene_inputs.get(stream.schema.name))
         raise KeyError(f"{key}: received, but matches no subscribed key of the table")
 
     def _register(self, key: str, ch: _Channel) -> None:
@@ -240,6 +260,27 @@ class Recorder:
         ch.messages += 1
         ch.bytes += len(payload)
         self.writer.add_message(ch.channel_id, t_ns, data, t_ns, seq & _U32)
+        if fast is not None and ch.scene_input is not None:
+            ch.scene_input(fast, t_ns)
+
+    def _scene_state(self, state: Any, t_ns: int) -> None:
+        assert self.scene is not None
+        for m in self.scene.state(state.q, state.t_ns, t_ns, state.seq):
+            self._write_scene(m)
+
+    def _write_scene(self, m: SceneMessage) -> None:
+        ch = self._scene_channels.get(m.channel)
+        if ch is None:
+            schema = SCENE_CHANNELS[m.channel]
+            schema_id = self._schema_ids.get(schema)
+            if schema_id is None:
+                schema_id = self._schema_ids[schema] = self.writer.register_schema(
+                    schema, "jsonschema", scene_json_schema(schema))
+            ch = self._scene_channels[m.channel] = [self.writer.register_channel(
+                scene_topic(self.deployment, m.channel), "json", schema_id), 0, 0]
+        ch[1] += 1
+        ch[2] += len(m.data)
+        self.writer.add_message(ch[0], m.log_ns, m.data, m.log_ns, m.seq & _U32)
 
     @staticmethod
     def _track(ch: _Channel, sender: str, epoch: int, seq: int) -> None:
@@ -264,7 +305,12 @@ class Recorder:
             "messages", "bytes", "sequence_gaps", "stale", "new_epochs", "undecodable", "invalid")}
         totals["overflowed"] = self.overflowed
         totals["unwritten"] = self.unwritten
-        return {"deployment": self.deployment, "totals": totals, "channels": channels}
+        out = {"deployment": self.deployment, "totals": totals, "channels": channels}
+        if self.scene is not None:
+            out["scene"] = {"rate_hz": self.scene.rate_hz, "channels": {
+                scene_topic(self.deployment, name): {"messages": n, "bytes": b}
+                for name, (_, n, b) in sorted(self._scene_channels.items())}}
+        return out
 
 
 def sidecar(out: Path) -> Path:
@@ -318,12 +364,13 @@ def _schedule(capture: int, logger: logging.Logger) -> None:
 
 
 def run(deployment: str, zconfig: zenoh.Config, out: Path, stop: StopFlag,
-        logger: logging.Logger, capture: int = 0) -> int:
-    """Record until `stop` is set; the file is complete (counts, summary) on every exit path."""
+        logger: logging.Logger, capture: int = 0, scene: Scene | None = None) -> int:
+    """Record until `stop` is set (with the 3D scene `scene`, if any); the file is complete
+    (counts, summary) on every exit path."""
     with session.open_session(zconfig) as zs, _create(out) as f:
         writer = Writer(f, compression=COMPRESSION)
         writer.start(profile="", library="handarm record")
-        rec = Recorder(deployment, writer)
+        rec = Recorder(deployment, writer, scene=scene)
         t0 = time.monotonic()
         subs: list[zenoh.Subscriber[Any]] = []
         try:
@@ -388,4 +435,4 @@ def cmd_record(args: argparse.Namespace) -> int:
     logger = log.setup(ROLE, args.log_level)
     stop = StopFlag().install()
     return run(cfg.bus.deployment, zconfig, out, stop, logger,
-               capture_priority(cfg.realtime.priority))
+               capture_priority(cfg.realtime.priority), scene_from_config(cfg))
