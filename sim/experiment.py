@@ -11,7 +11,7 @@ import numpy as np
 
 from handarm.config import Config
 
-from . import plots
+from . import animation, plots
 from .metrics import run_metrics
 from .runner import RunLog, run
 from .scenarios import SCENARIOS
@@ -53,7 +53,19 @@ def figures(name: str, logs: list[RunLog], out: Path) -> list[Path]:
         for log in logs:
             made.append(plots.grasp(log, f"{name} {log.spec.name}: {log.spec.notes}",
                                     out / f"object_{log.spec.name}.png"))
+    made.append(animate(name, logs, out / "animation.gif"))
     return made
+
+
+def animate(name: str, logs: list[RunLog], path: Path) -> Path:
+    """animation.gif: each run's robot side by side with its desired path (a held object's
+    runs: the hand)."""
+    motions = [animation.Motion(
+        log.spec.name, log.spec.model, log.t, log.q,
+        log.x_d[:, list(log.spec.model.layout.position)], log.spec.plane,
+        hand=SCENARIOS[name].kind == "object", held_object=SCENARIOS[name].kind == "object")
+        for log in logs]
+    return animation.animate(motions, f"{name} ({SCENARIOS[name].figure})", path)
 
 
 def run_scenario(name: str, cfg: Config, out: Path, progress: ProgressFn | None = None,

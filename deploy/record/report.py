@@ -9,7 +9,8 @@ controllers' counters and the recorder's own counts.
 The servos beside the algorithm: the measured error |x_d - f(q_encoders)| of the task, each
 joint's hold error at the task's end (the controller's command less its encoder, in rad and
 encoder counts), and `servo.png`: every joint's command and encoder position over the run,
-with the difference in counts.
+with the difference in counts; `animation.gif`: the Puma and the hand at their encoders'
+positions through the task, beside the hand alone (sim/animation.py).
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from handarm.console import table
 from handarm.kinematics import models
 from handarm.protocol import messages as msg
 from handarm.servo_emulator import plant
-from handarm.sim import plots
+from handarm.sim import animation, plots
 from handarm.sim.metrics import run_metrics
 from handarm.sim.runner import RunLog, RunSpec
 from handarm.supervisor.task import MODEL_JOINTS, parse
@@ -211,6 +212,8 @@ def summarise(path: Path, plots_dir: Path | None = None, cfg: config.Config | No
                                     plant.hand_arm_params().resolution,
                                     f"{name} on the bus: command and encoder, every joint",
                                     plots_dir / "servo.png"))
+            made.append(_animation(log, (ticks - ticks[0]) * cfg.emulator.tick_s, q_meas,
+                                   text, cfg, plots_dir / "animation.gif"))
         out["files"] = [str(p.name) for p in made]
     return out
 
@@ -225,6 +228,22 @@ def _figures(log: RunLog, x_meas: np.ndarray, name: str, out: Path) -> list[Path
         made.append(plots.force([log], f"{name} on the bus: desired and sensed force",
                                 out / "force.png"))
     return made
+
+
+def _animation(log: RunLog, t: np.ndarray, q_meas: np.ndarray, task_text: str,
+               cfg: config.Config, path: Path) -> Path:
+    """The hand-arm at its encoders' positions, the task's desired path; a force task's
+    surface."""
+    task = parse(task_text)
+    model = models.get("hand-arm")
+    path_d = log.x_d[:, list(log.spec.model.layout.position)]
+    plane = cfg.world.plane if task.kind == "force" and cfg.emulator.plane_contact else None
+    held = cfg.emulator.held_object
+    motions = [animation.Motion("Puma and hand (encoders)", model, t, q_meas, path_d, plane,
+                                held_object=held),
+               animation.Motion("the hand", model, t, q_meas, path_d, plane, hand=True,
+                                held_object=held)]
+    return animation.animate(motions, f"{task.name} on the bus", path)
 
 
 def run_config(run_dir: Path) -> config.Config:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import subprocess
+import sys
 from collections import Counter
 from pathlib import Path
 from typing import Any
@@ -14,10 +15,12 @@ from typing import Any
 import jsonschema
 import numpy as np
 import pytest
+from PIL import Image
 from test_launch import CI, LAUNCH, TIMEOUT_S
 
 from handarm.deploy.record import reader, scene
 from handarm.kinematics import models
+from handarm.sim import animation
 
 DURATION_S, HOLD_S = 2.0, 0.5
 
@@ -116,3 +119,23 @@ def test_the_scene_validates_and_reproduces_the_forward_kinematics(
     start, end = (np.array([p[a] for a in "xyz"]) for p in paths[-1])
     assert np.allclose(end - start, [0.0, 0.15, 0.0], atol=1e-12)
     assert np.abs(start - first_tip).max() < 2e-3  # the fingertip's start, as measured
+
+
+def test_the_launch_animates_its_run_and_the_report_from_the_recording_alone(
+        run: tuple[Path, dict[str, Any]]) -> None:
+    out, summary = run
+    gif = out / "animation.gif"
+    assert "animation.gif" in summary["files"]
+    with Image.open(gif) as im:
+        count, size = im.n_frames, im.size
+        assert im.info["duration"] == 1000 // animation.FPS
+    # the task (2.5 s) at 10 frames a second, give or take the stop's margins
+    assert round((DURATION_S + HOLD_S) * animation.FPS) <= count <= animation.MAX_FRAMES
+    assert size == (2 * animation.WIDTH_IN * animation.DPI, animation.HEIGHT_IN * animation.DPI)
+    assert gif.stat().st_size < animation.MAX_BYTES
+    first = gif.read_bytes()
+    gif.unlink()
+    again = subprocess.run([sys.executable, "-m", "handarm.cli", "report", str(out)],
+                           capture_output=True, text=True, timeout=TIMEOUT_S)
+    assert again.returncode == 0, again.stderr
+    assert gif.read_bytes() == first  # the same frames from the recording alone
