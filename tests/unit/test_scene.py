@@ -3,6 +3,7 @@ model, the scene's messages against Foxglove's published JSON schemas, its rate.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import subprocess
@@ -58,8 +59,16 @@ def test_quaternion_of_a_rotation(angle: float) -> None:
         assert np.abs(R_q - R).max() < 1e-12
 
 
+@functools.cache
+def validator(name: str) -> jsonschema.protocols.Validator:
+    schema = json.loads(scene.json_schema(name))
+    cls = jsonschema.validators.validator_for(schema)
+    cls.check_schema(schema)  # the vendored file is a valid JSON Schema
+    return cls(schema)
+
+
 def validate(name: str, message: dict) -> None:
-    jsonschema.validate(message, json.loads(scene.json_schema(name)))
+    validator(name).validate(message)
 
 
 def feed(s: scene.Scene, tasks: list[Task], states: int = 250, q: np.ndarray | None = None,

@@ -73,12 +73,13 @@ def test_the_scene_validates_and_reproduces_the_forward_kinematics(
               if topic.endswith("/sys/state")}
     schemas = {name: json.loads(scene.json_schema(name)) for name in set(
         scene.CHANNELS.values())}
+    validators = {name: jsonschema.validators.validator_for(s)(s) for name, s in schemas.items()}
     counts: Counter[str] = Counter()
     transforms: list[tuple[int, int, dict[str, Any]]] = []
     paths: list[list[dict[str, float]]] = []
     for topic, log_ns, seq, m in reader.scene_messages(path):
         channel = topic.rsplit("/", 1)[1]
-        jsonschema.validate(m, schemas[scene.CHANNELS[channel]])
+        validators[scene.CHANNELS[channel]].validate(m)
         counts[channel] += 1
         if channel == scene.TRANSFORMS:
             transforms.append((log_ns, seq, m))
