@@ -88,7 +88,8 @@ STREAMS: tuple[Stream, ...] = (
            "set-point period (1 ms; 4 ms at the 250 Hz kinematics rate), and on a mode change",
            HARDWARE, "joint state, once per set-point period"),
     Stream("ctrl/{controller}/setpoint", msg.SETPOINT, "servo_comm", ("emulator", "recorder"),
-           "set-point period (1 ms; 28 ms like the original)", REALTIME_FIFO,
+           "set-point period (1 ms; 4 ms at the 250 Hz kinematics rate, as launched; 28 ms "
+           "like the original)", REALTIME_FIFO,
            "joint set-points with velocity feed-forward"),
     Stream("ctrl/{controller}/status", msg.CONTROLLER_STATUS, "emulator",
            (*HW_READERS, "monitor", "operator"), "10 Hz and on every change", HARDWARE_STATUS,

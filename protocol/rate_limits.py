@@ -3,11 +3,13 @@ not this host's loop (zenoh's ingress downsampling on every link but the loop's 
 
 A loop process of the router's host links over `session.LOOP_PROTOCOL`: nothing of its traffic
 is limited. Every other session (a tool, any login allowed to publish, a loop process on
-another host) is limited, per session, on each key the loop reads to a ceiling well above what
-the system itself sends there (`CEILING` times the key's own rate), so that a flood reaches the
-loop at no more than that rate whatever its sender sends: the excess is dropped by the router
-before any loop process receives it. `clock/tick` is left alone (the lockstep clock of tests
-and benches runs as fast as it can).
+another host) is limited on each periodic key the loop reads (states, set-points, sensor
+blocks, forces, heartbeats) to `CEILING` times the key's own rate, so that a flood reaches the
+loop at no more than that whatever its sender sends: the router drops the excess before any
+loop process receives it. zenoh's downsampler keeps one message per 1/ceiling s and drops the
+rest, bursts included, so the keys sent on events and in bursts (commands, replies, fault
+reports, statuses, `clock/tick`) are not limited here: a reset and the task right after it
+must both arrive. Their receivers bound what a flood costs them (rings, the sequence rule).
 """
 
 from __future__ import annotations
@@ -19,7 +21,6 @@ from . import keys
 from . import messages as msg
 
 CEILING = 2.0  # times a key's own rate
-EVENT_HZ = 20.0  # the rate of the streams sent on events (commands, replies, fault reports)
 
 
 @dataclass(frozen=True)
@@ -28,18 +29,16 @@ class Rates:
     configuration as every process)."""
 
     loop_hz: float  # the fastest of the kinematics rate and the controllers' set-point rate
-    status_hz: float  # the statuses' (controllers', system's)
     heartbeat_hz: float
 
 
 # Each key a loop process reads, by the rate its writers send it at
 LOOP_RATE = (keys.CTRL_STATE, keys.CTRL_SETPOINT, keys.SENSORS_RAW, keys.SYS_STATE,
              keys.SYS_FORCES, keys.SYS_SETPOINT)
-STATUS_RATE = (keys.CTRL_STATUS, keys.SYS_STATUS, keys.PROC_INPUTS)
 HEARTBEAT_RATE = (keys.PROC_HEARTBEAT,)
-EVENTS = (keys.CTRL_COMMAND, keys.OPS_COMMAND, keys.OPS_REPLY, keys.SYS_FAULT, keys.FAULT,
-          keys.FAULT_REPLY)
-UNLIMITED = (keys.CLOCK_TICK,)
+UNLIMITED = (keys.CTRL_STATUS, keys.SYS_STATUS, keys.PROC_INPUTS, keys.CTRL_COMMAND,
+             keys.OPS_COMMAND, keys.OPS_REPLY, keys.SYS_FAULT, keys.FAULT, keys.FAULT_REPLY,
+             keys.CLOCK_TICK)
 
 
 def loop_inputs() -> tuple[keys.Stream, ...]:
@@ -53,8 +52,7 @@ def ceiling_hz(stream: keys.Stream, rates: Rates) -> float | None:
     (None: not limited)."""
     if stream in UNLIMITED:
         return None
-    for group, hz in ((LOOP_RATE, rates.loop_hz), (STATUS_RATE, rates.status_hz),
-                      (HEARTBEAT_RATE, rates.heartbeat_hz), (EVENTS, EVENT_HZ)):
+    for group, hz in ((LOOP_RATE, rates.loop_hz), (HEARTBEAT_RATE, rates.heartbeat_hz)):
         if stream in group:
             return CEILING * hz
     raise KeyError(f"{stream.key}: a loop input without a rate ceiling (protocol/"

@@ -40,7 +40,7 @@ Every key lives under `handarm/<deployment>/`, where `<deployment>` is 1-32 char
 `a-z 0-9 _ -`, starting with a letter or a digit (e.g. `handarm/lab/ctrl/puma/state`). Separate
 deployments never share keys. `{controller}` in a key stands for each of `puma`, `hand_a`,
 `hand_b`; `{role}` for each process role (`emulator`, `servo_comm`, `force_acq`, `kinematics`,
-`recorder`, `operator`, `monitor`, `clock`).
+`recorder`, `operator`, `monitor`, `clock`, `injector`).
 
 ### Connecting
 
@@ -172,6 +172,14 @@ with it. A reader over the network that falls behind loses messages (sequence ga
 them); the loop never waits for it. A loop process reached over the network (another host) is
 sent DROP too: the controllers' commands are repeated until they take (an estop every 100 ms,
 a reset every 50 ms).
+
+A network writer is bounded. On each periodic key the loop reads (`ctrl/<c>/state`,
+`ctrl/<c>/setpoint`, `sensors/raw`, `sys/state`, `sys/forces`, `sys/setpoint`,
+`proc/<role>/heartbeat`), the router passes at most one message per half period of the key's
+own rate from each session that is not on the loop's unix socket (zenoh's downsampling, one
+rule per key: `protocol/rate_limits.py`): a flood from any login reaches the loop at twice the
+system's own rate at most. Keys sent on events or in bursts are not limited there; their
+receivers bound a flood (rings, the sequence rule).
 """
 
 CONTROLLERS = """\

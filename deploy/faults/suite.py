@@ -48,7 +48,7 @@ from handarm.deploy.system.launch import (
 )
 from handarm.deploy.system.processes import Process
 from handarm.kinematics import models
-from handarm.protocol import codec, credentials, keys, session
+from handarm.protocol import codec, credentials, keys, rate_limits, session
 from handarm.protocol import messages as msg
 from handarm.protocol.fault_spec import FaultSpec
 from handarm.protocol.heartbeat import TIMEOUT_PERIODS
@@ -654,6 +654,77 @@ def replayed_reset(run: FaultRun) -> None:
     run.end(mark, settle_s=0.2)
 
 
+STALL_READER_S = 5.0  # how long the stalled reader reads nothing
+FLOOD_S = 3.0  # the running flood's length
+
+
+def _plain_config(run: FaultRun, role: str) -> zenoh.Config:
+    """A client of `role`'s login configured as a third-party tool would be: zenoh's defaults,
+    nothing of this project's (no observer option, no link settings)."""
+    conf = zenoh.Config()
+    entries: list[tuple[str, Any]] = [("mode", "client"),
+                                      ("connect/endpoints", [run.system.endpoint]),
+                                      ("scouting/multicast/enabled", False)]
+    if run.system.users is not None:
+        entries += [("transport/auth/usrpwd/user", role),
+                    ("transport/auth/usrpwd/password",
+                     credentials.password(run.system.users, role))]
+    if run.system.tls is not None:
+        entries.append(("transport/link/tls/root_ca_certificate", str(run.system.tls.ca)))
+    for path, value in entries:
+        conf.insert_json5(path, json.dumps(value))
+    return conf
+
+
+def stalled_reader(run: FaultRun) -> None:
+    """A monitor-login session, opened as any tool would be, subscribes to everything a
+    monitor may read and reads none of it while a line runs: the router sends to it as DROP
+    (it is not on the loop's unix socket); no fault, nothing lost on the loop."""
+    run.moving(0.5)
+    d = run.cfg.bus.deployment
+    mark = run.begin("stalled reader", f"a monitor-login session reading nothing for "
+                     f"{STALL_READER_S:g} s")
+    with session.open_session(_plain_config(run, "monitor")) as zs:
+        subs = [zs.declare_subscriber(k, zenoh.handlers.FifoChannel(1))
+                for k in keys.subscriptions(d, "monitor")]
+        time.sleep(STALL_READER_S)
+        mark.notes.append(f"system {run.op.mode()} after {STALL_READER_S:g} s")
+        mark.live_ok = run.op.mode() == "RUNNING"
+        for sub in subs:
+            sub.undeclare()
+    run.end(mark, settle_s=0.3)
+
+
+def flood_running(run: FaultRun) -> None:
+    """With servo_comm's login, servo_comm's newest Puma set-point again and again at 10x the
+    set-point rate while the line runs: the router lets a network writer through at twice the
+    rate at most (protocol/rate_limits.py), the controller refuses those as stale, the
+    watchdog never trips (servo_comm's own set-points come through)."""
+    run.moving(0.5)
+    d = run.cfg.bus.deployment
+    key = keys.key(d, keys.CTRL_SETPOINT, "puma")
+    with run.session_as("recorder") as zr:  # the one role that may listen to set-points
+        sub = zr.declare_subscriber(key, zenoh.handlers.RingChannel(1))
+        payload = sub.recv().payload.to_bytes()
+        sub.undeclare()
+    rate = 1.0 / run.cfg.emulator.setpoint_period_s
+    before = run.counters().get("puma", {})
+    mark = run.begin("flood while running (10x)", f"{10 * rate:g}/s of a stale Puma set-point "
+                     f"for {FLOOD_S:g} s (as servo_comm)")
+    with session.open_session(_plain_config(run, "servo_comm")) as zs:
+        pub = zs.declare_publisher(key)
+        sent = _paced(lambda: pub.put(payload), 10 * rate, seconds=FLOOD_S)
+        pub.undeclare()
+    time.sleep(0.5)
+    after = run.counters().get("puma", {})
+    refused = sum(after.get(k, 0) - before.get(k, 0) for k in ("rejected_stale",
+                                                                 "rejected_foreign"))
+    ceiling = rate_limits.CEILING * rate * FLOOD_S
+    mark.notes.append(f"{sent} sent, {refused} reached the controller (ceiling {ceiling:g})")
+    mark.live_ok = sent >= 5 * rate * FLOOD_S and 0 < refused <= 1.1 * ceiling
+    run.end(mark, settle_s=0.3)
+
+
 MALFORMED_EACH = 28  # malformed payloads on each board input
 
 
@@ -737,6 +808,7 @@ SCENARIOS: dict[str, Callable[[FaultRun], None]] = {
     "reflex": reflex, "frozen": frozen, "sensors-silent": sensors_silent, "flood": flood,
     "rogue-sessions": rogue_sessions, "foreign-epoch": foreign_epoch,
     "replayed-reset": replayed_reset, "malformed-inputs": malformed_inputs,
+    "stalled-reader": stalled_reader, "flood-running": flood_running,
     **{f"kill-{n}": kill_restart(n) for n in ("kinematics", "force_acq", "servo_comm",
                                               "emulator")},
     "restart-cycles": restart_cycles,

@@ -8,7 +8,7 @@ from typing import Any
 
 from handarm import config
 from handarm.config import add_config_options
-from handarm.protocol import acl, credentials, input_status, rate_limits, session
+from handarm.protocol import acl, credentials, rate_limits, session
 from handarm.runtime import log, realtime
 from handarm.runtime.signals import StopFlag
 
@@ -52,8 +52,6 @@ def rates(cfg: config.Config) -> rate_limits.Rates:
     """The system's own rates, which bound what a network writer may send."""
     return rate_limits.Rates(
         loop_hz=max(cfg.supervisor.kinematics.rate_hz, 1.0 / cfg.emulator.setpoint_period_s),
-        status_hz=max(cfg.emulator.status_hz, cfg.supervisor.servo_comm.status_hz,
-                      1.0 / input_status.MIN_GAP_S),
         heartbeat_hz=cfg.bus.heartbeat_hz)
 
 
