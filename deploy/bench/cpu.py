@@ -82,7 +82,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def key_rates(recording: Path, window_ns: tuple[int, int]) -> dict[str, dict[str, float]]:
-    """{key below handarm/<deployment>/: {"msgs_per_s", "bytes", "bytes_per_s"}} of the
+    """{key below handarm/<deployment>/: {"msgs_per_s", "bytes", "bytes_per_s"}} of the bus
     messages the recorder received within `window_ns` (its receive times); `bytes` is the
     mean size on the wire (the recorder's count per channel)."""
     t0, t1 = window_ns
@@ -91,9 +91,10 @@ def key_rates(recording: Path, window_ns: tuple[int, int]) -> dict[str, dict[str
         raise ValueError("the run's window is empty: nothing was measured")
     counts: Counter[str] = Counter()
     with open(recording, "rb") as f:
-        for _, channel, _ in make_reader(f).iter_messages(start_time=t0, end_time=t1,
-                                                          log_time_order=False):
-            counts[channel.topic] += 1
+        for schema, channel, _ in make_reader(f).iter_messages(start_time=t0, end_time=t1,
+                                                               log_time_order=False):
+            if schema is None or not schema.name.startswith(reader.FOXGLOVE):
+                counts[channel.topic] += 1  # the bus's (the scene is the recorder's own)
     channels = reader.stats(recording)["channels"]
     out = {}
     for topic, n in sorted(counts.items()):

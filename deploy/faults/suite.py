@@ -65,8 +65,12 @@ SETPOINTS = "ctrl/{controller}/setpoint"
 RESET_TIMEOUT_S = 15.0
 UP_TIMEOUT_S = 90.0  # a restarted board: imports, numba's cache, the solver's warm-up
 LEASE_S = 10.0  # zenoh's default transport lease
-INFEASIBLE_EACH = 300  # set-points of each infeasible kind, at up to 1 kHz
-HOSTILE_EACH = 700  # rounds of garbage per role, one payload on each of its keys, at 1 kHz
+# The attackers here are network writers: the router passes each at most 2x the loop's rate
+# on a loop key (protocol/rate_limits.py); what the controllers' own checks do is measured
+# below that, at ATTACK_HZ, so that every message reaches them
+ATTACK_HZ = 400.0
+INFEASIBLE_EACH = 300  # set-points of each infeasible kind, at ATTACK_HZ
+HOSTILE_EACH = 700  # rounds of garbage per role, one payload on each of its keys, at ATTACK_HZ
 
 
 # ---------------------------------------------------------------------------------- the run
@@ -286,7 +290,7 @@ def infeasible(run: FaultRun) -> None:
         ("out of limits", hi + 0.1, np.zeros(6)),
     ]
     mark = run.begin("infeasible commands", "step +2.5 rad, 2x velocity, out of limits, "
-                     f"NaN/Inf, {INFEASIBLE_EACH} each at 1 kHz (as servo_comm)",
+                     f"NaN/Inf, {INFEASIBLE_EACH} each at {ATTACK_HZ:g} Hz (as servo_comm)",
                      counters={"rejected_limits": 1, "rejected_invalid": 1})
     limits = invalid = 0
     with run.session_as("servo_comm") as zs:
@@ -298,12 +302,13 @@ def infeasible(run: FaultRun) -> None:
         sub.undeclare()
         for _, q, qdot in kinds:
             limits += _paced(lambda q=q, qdot=qdot: pub.put(enc.encode(
-                {"controller": "puma", "q": q, "qdot": qdot})), 1000.0, count=INFEASIBLE_EACH)
+                {"controller": "puma", "q": q, "qdot": qdot})), ATTACK_HZ,
+                count=INFEASIBLE_EACH)
         for bad in (np.nan, np.inf):  # the encoder checks nothing unless asked: a broken sender
             q = q_now.copy()
             q[0] = bad
             invalid += _paced(lambda q=q: pub.put(enc.encode(
-                {"controller": "puma", "q": q, "qdot": np.zeros(6)})), 1000.0,
+                {"controller": "puma", "q": q, "qdot": np.zeros(6)})), ATTACK_HZ,
                 count=INFEASIBLE_EACH)
         pub.undeclare()
     mark.notes.append(f"{limits + invalid} sent")
@@ -313,7 +318,8 @@ def infeasible(run: FaultRun) -> None:
 
 
 def hostile(run: FaultRun) -> None:
-    """Garbage at 1 kHz on the live command keys, from sessions allowed to publish there."""
+    """Garbage at ATTACK_HZ on the live command keys, from sessions allowed to publish
+    there."""
     run.moving(1.0)
     d = run.cfg.bus.deployment
     rng = np.random.default_rng(3)
@@ -324,7 +330,7 @@ def hostile(run: FaultRun) -> None:
                 msgpack.packb({"v": 1})[:-1],  # cut short
                 bytes(70000)]  # oversized: dropped by zenoh (MAX_MESSAGE_BYTES)
     mark = run.begin("hostile payloads", "random, wrong-schema, truncated, oversized bytes at "
-                     "1 kHz on ctrl/*/setpoint, sys/setpoint, ops/command",
+                     f"{ATTACK_HZ:g} Hz on ctrl/*/setpoint, sys/setpoint, ops/command",
                      counters={"rejected_invalid": 1})
     sent = 0
     targets = (("servo_comm", [keys.key(d, keys.CTRL_SETPOINT, c) for c in msg.CONTROLLERS]),
@@ -335,7 +341,7 @@ def hostile(run: FaultRun) -> None:
             pubs = [zs.declare_publisher(k) for k in key_exprs]
             garbage = iter(payloads * 1000)
             n = _paced(lambda pubs=pubs, garbage=garbage: [
-                pub.put(next(garbage)) for pub in pubs], 1000.0, count=HOSTILE_EACH)
+                pub.put(next(garbage)) for pub in pubs], ATTACK_HZ, count=HOSTILE_EACH)
             sent += len(pubs) * n
             if role == "servo_comm":  # what the controllers count: all but the oversized
                 # ones, which zenoh drops at the link (session.MAX_MESSAGE_BYTES)
@@ -752,6 +758,7 @@ def malformed_inputs(run: FaultRun) -> None:
                     if stream is keys.SYS_STATE:  # just after a real state: read before the
                         _next_state(states)  # next one overwrites it
                     pub.put(payload)
+                    time.sleep(1.0 / ATTACK_HZ)
                 pub.undeclare()
         states.undeclare()
     time.sleep(0.5)

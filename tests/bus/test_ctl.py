@@ -386,8 +386,9 @@ def test_replayed_and_older_commands_are_refused_and_malformed_inputs_counted(
             bad = [b"\xc1" * 12, codec.seal(msgpack.packb({"v": 1})), b"\x80" * 5000,
                    b""] * 7  # 28
             setpoint = zs.declare_publisher(bus.key(keys.SYS_SETPOINT))
-            for payload in bad:
+            for payload in bad:  # paced: this network writer is bounded at 2x the loop's rate
                 setpoint.put(payload)
+                time.sleep(0.01)
             states = bus.subscriber(keys.SYS_STATE)
             state = zs.declare_publisher(bus.key(keys.SYS_STATE))
             for payload in bad:  # each just after a real state (not after our own, which

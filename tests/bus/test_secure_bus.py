@@ -25,6 +25,7 @@ from handarm.runtime.net import free_port, wait_listening
 D = "sec"
 SETTLE_S = 0.5  # declarations reach the router and back
 N = 20
+PACE_S = 0.01  # between two puts: a burst on a loop key is cut to its ceiling (rate_limits)
 
 
 @pytest.fixture()
@@ -121,8 +122,9 @@ def test_only_the_table_s_publishers_are_heard(bus: tuple[str, Path]) -> None:
         for who, key in ((kin, "sys/setpoint"), (mon, "sys/setpoint"),
                          (sc, "ctrl/puma/setpoint"), (kin, "ctrl/puma/setpoint"),
                          (mon, "ctrl/puma/setpoint"), (sc, "sys/state")):
-            for _ in range(N):
+            for _ in range(N):  # at 100 Hz: under the router's bound on network writers
                 who.put(f"handarm/{D}/{key}", b"x")
+                time.sleep(PACE_S)
         time.sleep(SETTLE_S)
         for t in tokens:
             t.undeclare()
@@ -186,6 +188,7 @@ def test_tls_endpoints_with_logins(tmp_path: Path) -> None:
             time.sleep(SETTLE_S)
             for _ in range(N):
                 kin.put(f"handarm/{D}/sys/setpoint", b"x")
+                time.sleep(PACE_S)
             time.sleep(SETTLE_S)
             sub.undeclare()
         assert got.n == N

@@ -107,7 +107,7 @@ def test_stale_reordered_duplicated_and_corrupted_commands_are_counted(
     assert _count(run["corrupt"], "rejected_invalid") > 10
     # a forged servo_comm's one set-point (a newer epoch): refused as foreign, never adopted
     assert _count(run["foreign epoch"], "rejected_foreign") == 1, run["foreign epoch"].detail
-    # Every one of a fixed count was sent (at up to 1 kHz, slower on a loaded machine) and
+    # Every one of a fixed count was sent (at up to suite.ATTACK_HZ, slower on a loaded machine) and
     # the controllers counted at least 90 % of them refused (a DROP stream may lose a few).
     infeasible = run["infeasible commands"]
     each = suite.INFEASIBLE_EACH
