@@ -67,9 +67,12 @@ UP_TIMEOUT_S = 90.0  # a restarted board: imports, numba's cache, the solver's w
 LEASE_S = 10.0  # zenoh's default transport lease
 # The attackers here are network writers: the router passes each at most 2x the loop's rate
 # on a loop key (protocol/rate_limits.py); what the controllers' own checks do is measured
-# below that, at ATTACK_HZ, so that every message reaches them
-ATTACK_HZ = 400.0
+# well below that, at ATTACK_HZ (zenoh's downsampler drops a message that arrives sooner than
+# 1/ceiling after the last it passed: the network's jitter brings some of them closer), so
+# that every message reaches them
+ATTACK_HZ = 200.0
 INFEASIBLE_EACH = 300  # set-points of each infeasible kind, at ATTACK_HZ
+SEQ_LEAD = 1_000_000  # how far ahead of the owner's sequence the infeasible ones run
 HOSTILE_EACH = 700  # rounds of garbage per role, one payload on each of its keys, at ATTACK_HZ
 
 
@@ -274,7 +277,7 @@ def corrupt(run: FaultRun) -> None:
 def infeasible(run: FaultRun) -> None:
     """A compromised servo_comm sends set-points no controller may apply: in the owner's
     name and epoch (any other is refused as foreign before the limits are looked at), its
-    seqs running on from the last one applied (a refused set-point does not advance the
+    seqs far ahead of the last one applied (a refused set-point does not advance the
     sequence, so servo_comm's own go on being applied)."""
     run.moving(1.0)
     model = models.get("hand-arm")
@@ -291,14 +294,17 @@ def infeasible(run: FaultRun) -> None:
     ]
     mark = run.begin("infeasible commands", "step +2.5 rad, 2x velocity, out of limits, "
                      f"NaN/Inf, {INFEASIBLE_EACH} each at {ATTACK_HZ:g} Hz (as servo_comm)",
-                     counters={"rejected_limits": 1, "rejected_invalid": 1})
+                     counters={"rejected_limits": 1, "rejected_invalid": 1},
+                     faulted=SETPOINTS)  # its sequence jumps ahead: not the recorder's gaps
     limits = invalid = 0
     with run.session_as("servo_comm") as zs:
         pub = session.Bus(zs, run.cfg.bus.deployment).publisher(keys.CTRL_SETPOINT, "puma")
         enc = codec.Encoder(msg.SETPOINT, owner, epoch=owner_epoch, joints=6)
         sub = zs.declare_subscriber(keys.key(run.cfg.bus.deployment, keys.CTRL_STATE, "puma"))
+        # ahead of servo_comm's own for the whole attack (ATTACK_HZ is below its rate): each
+        # one newer than the last applied, so the limits are what refuses it
         enc.seq = codec.decode(msg.CONTROLLER_STATE, sub.recv().payload.to_bytes(),
-                               msg.CONTROLLER_JOINTS["puma"])["setpoint_seq"]
+                               msg.CONTROLLER_JOINTS["puma"])["setpoint_seq"] + SEQ_LEAD
         sub.undeclare()
         for _, q, qdot in kinds:
             limits += _paced(lambda q=q, qdot=qdot: pub.put(enc.encode(
@@ -766,10 +772,12 @@ def malformed_inputs(run: FaultRun) -> None:
     n = len(bad)
     new = {role: after[role] - before[role] for role in roles}
     mark.notes.append(", ".join(f"{role} +{new[role]}" for role in roles))
-    # servo_comm reads sys/setpoint and ops/command in FIFOs: exactly; the others read
-    # ops/command (a ring of 64: all) and the newest sys/state (a ring of one: what a newer
-    # state did not overwrite first)
-    mark.live_ok = new["servo_comm"] == 2 * n and all(
+    # servo_comm reads sys/setpoint and ops/command in FIFOs: ops/command's all (the router
+    # never limits a command key), sys/setpoint's what the router passed of a network writer
+    # (rate_limits: one that arrives bunched with the one before it, after a delay, is
+    # dropped); the others read ops/command (a ring of 64: all) and the newest sys/state (a
+    # ring of one: what a newer state did not overwrite first)
+    mark.live_ok = n + 0.9 * n <= new["servo_comm"] <= 2 * n and all(
         n < new[role] <= 2 * n for role in ("kinematics", "force_acq"))
     run.end(mark, settle_s=0.2)
 
