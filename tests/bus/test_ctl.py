@@ -414,8 +414,14 @@ def test_replayed_and_older_commands_are_refused_and_malformed_inputs_counted(
             assert op.mode() == "RUNNING", op.status
         finally:
             op.close()
-    holds = launched.summary["safe_holds"]
-    assert len(holds) == 2 and all("estop" in h for h in holds), holds
+    holds = launched.summary["safe_holds"]  # as the launch saw them live (it may miss one)
+    assert holds and all("estop" in h for h in holds), holds
+    statuses = [m for topic, _, m in reader.messages(run / "recording.mcap")
+                if topic.endswith("/sys/status") and reader.has_header(m)]
+    entered = [b["fault"] for a, b in itertools.pairwise(statuses)
+               if b["mode"] == "SAFE_HOLD" != a["mode"]]
+    # the two estops, then at most the stop's own (its first board to go); no other hold
+    assert entered[:2] == ["operator estop"] * 2 and len(entered) <= 3, entered
 
 
 STALL_S = 20.0
