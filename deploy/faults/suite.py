@@ -725,7 +725,12 @@ def flood_running(run: FaultRun) -> None:
                      f"for {FLOOD_S:g} s (as servo_comm)")
     with session.open_session(_plain_config(run, "servo_comm")) as zs:
         pub = zs.declare_publisher(key)
-        sent = _paced(lambda: pub.put(payload), 10 * rate, seconds=FLOOD_S)
+        sent, start = 0, time.monotonic()
+        while (t := time.monotonic() - start) < FLOOD_S:  # what is due, in bursts: a flood
+            for _ in range(int(t * 10 * rate) - sent):  # keeps its rate on a loaded machine
+                pub.put(payload)
+                sent += 1
+            time.sleep(0.001)
         pub.undeclare()
     time.sleep(0.5)
     after = run.counters().get("puma", {})
