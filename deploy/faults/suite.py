@@ -607,7 +607,7 @@ def foreign_epoch(run: FaultRun) -> None:
     run.end(mark, settle_s=1.0)
 
 
-def _reply(sub: Any, sender: str, seq: int, timeout: float = 5.0) -> dict[str, Any] | None:
+def reply_to(sub: Any, sender: str, seq: int, timeout: float = 5.0) -> dict[str, Any] | None:
     """The OperatorReply to (sender, seq) among what `sub` receives (None if none came)."""
     end = time.monotonic() + timeout
     while time.monotonic() < end:
@@ -650,12 +650,12 @@ def replayed_reset(run: FaultRun) -> None:
         refused = 0
         for payload in recorded[-1:]:
             pub.put(payload)
-            r = _reply(replies, run.op.sender, codec.decode(msg.OPERATOR_COMMAND, payload)["seq"])
+            r = reply_to(replies, run.op.sender, codec.decode(msg.OPERATOR_COMMAND, payload)["seq"])
             refused += r is not None and not r["accepted"]
             mark.notes.append(f"recorded bytes: {'no reply' if r is None else r['detail']}")
         forged = codec.Encoder(msg.OPERATOR_COMMAND, "operator/replayer")
         pub.put(forged.encode({"command": "reset", "argument": "", "nonce": nonce}))
-        r = _reply(replies, "operator/replayer", 1)
+        r = reply_to(replies, "operator/replayer", 1)
         refused += r is not None and not r["accepted"]
         mark.notes.append(f"old nonce: {'no reply' if r is None else r['detail']}")
         pub.undeclare()

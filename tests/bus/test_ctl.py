@@ -26,6 +26,7 @@ import zenoh
 from test_launch import CI  # tests/bus is on the path
 
 from handarm.cli import main
+from handarm.deploy.faults import suite
 from handarm.deploy.ops.operator import Operator
 from handarm.deploy.record import reader
 from handarm.kinematics import models
@@ -273,18 +274,12 @@ def test_a_foreign_epoch_set_point_is_refused_and_a_reset_resumes(tmp_path: Path
     assert modes[-1] in ("RUNNING", "SAFE_HOLD") and "RUNNING" in modes[modes.index("READY"):]
 
 
-def _reply_to(sub: Any, sender: str, seq: int, timeout: float = 5.0) -> dict[str, Any]:
-    """The OperatorReply to (sender, seq) among the replies `sub` receives."""
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        sample = sub.try_recv()
-        if sample is None:
-            time.sleep(0.01)
-            continue
-        m = codec.decode(msg.OPERATOR_REPLY, sample.payload.to_bytes())
-        if (m["to"], m["command_seq"]) == (sender, seq):
-            return m
-    raise AssertionError(f"no reply to {sender} seq {seq} within {timeout:g} s")
+def _reply_to(sub: Any, sender: str, seq: int) -> dict[str, Any]:
+    """The OperatorReply to (sender, seq) among the replies `sub` receives (the fault suite's
+    own lookup)."""
+    reply = suite.reply_to(sub, sender, seq)
+    assert reply is not None, f"no reply to {sender} seq {seq}"
+    return reply
 
 
 def _drain(sub: Any) -> None:
