@@ -100,14 +100,17 @@ class FaultRun:
     # ------------------------------------------------------------- sessions of other roles
 
     @contextlib.contextmanager
-    def session_as(self, role: str, password: str | None = None) -> Iterator[zenoh.Session]:
-        """A session logged in as `role` (a rogue one with a wrong `password`)."""
+    def session_as(self, role: str, password: str | None = None, loop: bool = False
+                   ) -> Iterator[zenoh.Session]:
+        """A session logged in as `role` (a rogue one with a wrong `password`); with `loop`,
+        on the loop's unix socket (a compromised loop process), else over the network."""
         users = self.system.users
         login: dict[str, Any] = {}
         if users is not None:
             login = {"user": role,
                      "password": password or credentials.password(users, role)}
-        zc = session.make_config("client", [self.system.endpoint], **login,
+        endpoint = self.system.loop_endpoint if loop else self.system.endpoint
+        zc = session.make_config("client", [endpoint], **login,
                                  connect_timeout_ms=2000,
                                  observer=role in keys.OBSERVER_ROLES)
         with session.open_session(zc) as zs:
@@ -297,7 +300,7 @@ def infeasible(run: FaultRun) -> None:
                      counters={"rejected_limits": 1, "rejected_invalid": 1},
                      faulted=SETPOINTS)  # its sequence jumps ahead: not the recorder's gaps
     limits = invalid = 0
-    with run.session_as("servo_comm") as zs:
+    with run.session_as("servo_comm", loop=True) as zs:  # servo_comm itself, compromised
         pub = session.Bus(zs, run.cfg.bus.deployment).publisher(keys.CTRL_SETPOINT, "puma")
         enc = codec.Encoder(msg.SETPOINT, owner, epoch=owner_epoch, joints=6)
         sub = zs.declare_subscriber(keys.key(run.cfg.bus.deployment, keys.CTRL_STATE, "puma"))
