@@ -610,19 +610,27 @@ def foreign_epoch(run: FaultRun) -> None:
     run.end(mark, settle_s=1.0)
 
 
-def reply_to(sub: Any, sender: str, seq: int, timeout: float = 5.0) -> dict[str, Any] | None:
-    """The OperatorReply to (sender, seq) among what `sub` receives (None if none came)."""
+def _first(sub: Any, schema: Any, accept: Callable[[dict[str, Any]], bool], timeout: float,
+           poll_s: float) -> dict[str, Any] | None:
+    """The first message of `schema` on `sub` that `accept` takes (the others, and what does
+    not decode, skipped), polled every `poll_s`; None if none comes within `timeout`."""
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         sample = sub.try_recv()
         if sample is None:
-            time.sleep(0.01)
+            time.sleep(poll_s)
             continue
         with contextlib.suppress(codec.ProtocolError):
-            m = codec.decode(msg.OPERATOR_REPLY, sample.payload.to_bytes())
-            if (m["to"], m["command_seq"]) == (sender, seq):
+            m = codec.decode(schema, sample.payload.to_bytes())
+            if accept(m):
                 return m
     return None
+
+
+def reply_to(sub: Any, sender: str, seq: int, timeout: float = 5.0) -> dict[str, Any] | None:
+    """The OperatorReply to (sender, seq) among what `sub` receives (None if none came)."""
+    return _first(sub, msg.OPERATOR_REPLY,
+                  lambda m: (m["to"], m["command_seq"]) == (sender, seq), timeout, 0.01)
 
 
 def replayed_reset(run: FaultRun) -> None:
@@ -792,16 +800,8 @@ def malformed_inputs(run: FaultRun) -> None:
 
 def _next_state(sub: Any, timeout: float = 2.0) -> None:
     """Until a valid SystemState arrives on `sub` (not one of the malformed ones)."""
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        sample = sub.try_recv()
-        if sample is None:
-            time.sleep(0.0002)
-            continue
-        with contextlib.suppress(codec.ProtocolError):
-            codec.decode(msg.SYSTEM_STATE, sample.payload.to_bytes())
-            return
-    raise LaunchError(f"no system state within {timeout:g} s")
+    if _first(sub, msg.SYSTEM_STATE, lambda m: True, timeout, 0.0002) is None:
+        raise LaunchError(f"no system state within {timeout:g} s")
 
 
 def no_fault(run: FaultRun) -> None:
