@@ -19,6 +19,7 @@ from typing import Any
 
 from . import keys
 from . import messages as msg
+from .session import LOOP_PROTOCOL, PROTOCOLS
 
 CEILING = 2.0  # times a key's own rate
 
@@ -73,8 +74,6 @@ def concrete_keys(stream: keys.Stream) -> list[str]:
 def downsampling(rates: Rates) -> list[dict[str, Any]]:
     """The router's `downsampling` configuration: on ingress over every link protocol but the
     loop's, each loop input's keys (of any deployment) at their ceiling."""
-    from .session import LOOP_PROTOCOL, PROTOCOLS
-
     rules = [{"key_expr": f"handarm/*/{k}", "freq": hz}
              for s in loop_inputs() if (hz := ceiling_hz(s, rates)) is not None
              for k in concrete_keys(s)]

@@ -126,11 +126,9 @@ class Emulator:
         self.sent_mode = dict.fromkeys(JOINTS, "")
         period = min(self.state_every.values())
         self.truth = RowBlock(msg.TRUTH, min(period, msg.TRUTH_BLOCK_MAX))
-        self.sensor_every = self.hw.sensors.every
         self.sensor_block = RowBlock(msg.SENSOR_SAMPLE, max(1, min(
-            period // self.sensor_every, msg.SENSOR_BLOCK_MAX)))
+            period // self.hw.sensors.every, msg.SENSOR_BLOCK_MAX)))
         self.block_period = period
-        self.last_sample = 0  # the sensors' count of the newest sample
         self.bus = session.Bus(zsession, cfg.bus.deployment)
         self.ports = self._declare()
         self.heartbeat = Heartbeat(self.bus, ROLE, cfg.bus.heartbeat_hz)
@@ -252,7 +250,6 @@ class Emulator:
                 self._status(c)
         reading = r.reading
         if reading is not None:
-            self.last_sample = reading.sample
             full = self.sensor_block.add(hw.tick_count, reading.tips, reading.palm,
                                          reading.saturated)
             if full or (hw.tick_count + 1) % self.block_period == 0:
@@ -266,8 +263,9 @@ class Emulator:
         """The sensor samples held, if any (origin_ns: the last sample's time)."""
         if self.sensor_block.rows:
             fields = self.sensor_block.take()
-            fields["sample"] = self.last_sample - fields["samples"] + 1
-            fields["period_ticks"] = self.sensor_every
+            sensors = self.hw.sensors  # its count is the newest sample's
+            fields["sample"] = sensors.samples - fields["samples"] + 1
+            fields["period_ticks"] = sensors.every
             self.ports.sensors.put(self.ports.enc_sensors.encode(fields, origin_ns=origin_ns))
 
     def send_truth(self, origin_ns: int | None = None) -> None:

@@ -681,22 +681,41 @@ STALL_READER_S = 5.0  # how long the stalled reader reads nothing
 FLOOD_S = 3.0  # the running flood's length
 
 
-def _plain_config(run: FaultRun, role: str) -> zenoh.Config:
-    """A client of `role`'s login configured as a third-party tool would be: zenoh's defaults,
-    nothing of this project's (no observer option, no link settings)."""
+def tool_config(endpoint: str, users: Path | None, role: str, tls_ca: Path | None = None
+                ) -> zenoh.Config:
+    """A client of `role`'s login (on a secured bus: `users`) configured as a third-party
+    tool would be: zenoh's defaults, nothing of this project's (no observer option, no link
+    settings)."""
     conf = zenoh.Config()
-    entries: list[tuple[str, Any]] = [("mode", "client"),
-                                      ("connect/endpoints", [run.system.endpoint]),
+    entries: list[tuple[str, Any]] = [("mode", "client"), ("connect/endpoints", [endpoint]),
                                       ("scouting/multicast/enabled", False)]
-    if run.system.users is not None:
+    if users is not None:
         entries += [("transport/auth/usrpwd/user", role),
-                    ("transport/auth/usrpwd/password",
-                     credentials.password(run.system.users, role))]
-    if run.system.tls is not None:
-        entries.append(("transport/link/tls/root_ca_certificate", str(run.system.tls.ca)))
+                    ("transport/auth/usrpwd/password", credentials.password(users, role))]
+    if tls_ca is not None:
+        entries.append(("transport/link/tls/root_ca_certificate", str(tls_ca)))
     for path, value in entries:
         conf.insert_json5(path, json.dumps(value))
     return conf
+
+
+def _plain_config(run: FaultRun, role: str) -> zenoh.Config:
+    """`tool_config` on the launched system."""
+    tls = run.system.tls
+    return tool_config(run.system.endpoint, run.system.users, role,
+                       None if tls is None else tls.ca)
+
+
+def flood_puts(pub: Any, payload: bytes, hz: float, seconds: float) -> int:
+    """`payload` on `pub` at `hz` for `seconds`, what is due put in bursts (a flood keeps its
+    rate on a loaded machine); how many were sent."""
+    sent, start = 0, time.monotonic()
+    while (t := time.monotonic() - start) < seconds:
+        for _ in range(int(t * hz) - sent):
+            pub.put(payload)
+            sent += 1
+        time.sleep(0.001)
+    return sent
 
 
 def stalled_reader(run: FaultRun) -> None:
@@ -736,12 +755,7 @@ def flood_running(run: FaultRun) -> None:
                      f"for {FLOOD_S:g} s (as servo_comm)")
     with session.open_session(_plain_config(run, "servo_comm")) as zs:
         pub = zs.declare_publisher(key)
-        sent, start = 0, time.monotonic()
-        while (t := time.monotonic() - start) < FLOOD_S:  # what is due, in bursts: a flood
-            for _ in range(int(t * 10 * rate) - sent):  # keeps its rate on a loaded machine
-                pub.put(payload)
-                sent += 1
-            time.sleep(0.001)
+        sent = flood_puts(pub, payload, 10 * rate, FLOOD_S)
         pub.undeclare()
     time.sleep(0.5)
     after = run.counters().get("puma", {})

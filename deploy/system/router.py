@@ -75,10 +75,10 @@ def listen_endpoints(args: argparse.Namespace) -> list[str]:
 def cmd_router(args: argparse.Namespace) -> int:
     listen = listen_endpoints(args)
     deployment = args.deployment or "default"
-    cfg = config.load(args.config, args.overrides)
+    bound = rates(config.load(args.config, args.overrides))
     extra = {**({} if args.users is None else secure(args.users, deployment)),
              **session.tls_options(certificate=args.tls_cert, private_key=args.tls_key),
-             "downsampling": rate_limits.downsampling(rates(cfg))}
+             "downsampling": rate_limits.downsampling(bound)}
     realtime.check_priority(args.realtime)
     logger = log.setup("router", args.log_level)
     stop = StopFlag().install()
@@ -93,7 +93,7 @@ def cmd_router(args: argparse.Namespace) -> int:
                     f"; TLS certificate {args.tls_cert}")
         logger.info("network writers bounded: each loop input at %g x its rate (%g Hz at the "
                     "loop's rate) per session", rate_limits.CEILING,
-                    rate_limits.CEILING * rates(cfg).loop_hz)
+                    rate_limits.CEILING * bound.loop_hz)
         realtime.promote(args.realtime, logger, args.realtime_required)
         while not stop.wait(0.2):
             pass

@@ -442,34 +442,15 @@ def _puma_refused(run: Path) -> int:
             op.close()
 
 
-def _plain_session(endpoint: str, users: Path, role: str) -> zenoh.Config:
-    """A client logged in as `role`, configured as any third-party tool would be: zenoh's
-    defaults, nothing of this project's."""
-    conf = zenoh.Config()
-    for path, value in (("mode", "client"), ("connect/endpoints", [endpoint]),
-                        ("scouting/multicast/enabled", False),
-                        ("transport/auth/usrpwd/user", role),
-                        ("transport/auth/usrpwd/password", credentials.password(users, role))):
-        conf.insert_json5(path, json.dumps(value))
-    return conf
-
-
 def _flood(endpoint: str, users: Path, seconds: float, hz: float) -> int:
     """With servo_comm's login, servo_comm's own newest Puma set-point again and again (each
     stale) at `hz` for `seconds`; how many were sent."""
     key = keys.key("default", keys.CTRL_SETPOINT, "puma")
-    with session.open_session(_plain_session(endpoint, users, "recorder")) as rec:
+    with session.open_session(suite.tool_config(endpoint, users, "recorder")) as rec:
         sub = rec.declare_subscriber(key, zenoh.handlers.RingChannel(1))  # servo_comm's
         payload = sub.recv().payload.to_bytes()  # own may not read its set-points
-    with session.open_session(_plain_session(endpoint, users, "servo_comm")) as zs:
-        pub = zs.declare_publisher(key)
-        sent, t0 = 0, time.monotonic()
-        while (t := time.monotonic() - t0) < seconds:
-            for _ in range(max(0, int(t * hz) - sent)):
-                pub.put(payload)
-                sent += 1
-            time.sleep(0.001)
-        return sent
+    with session.open_session(suite.tool_config(endpoint, users, "servo_comm")) as zs:
+        return suite.flood_puts(zs.declare_publisher(key), payload, hz, seconds)
 
 
 def test_no_login_can_hold_the_loop_by_not_reading_or_flood_it(tmp_path: Path) -> None:
@@ -483,7 +464,7 @@ def test_no_login_can_hold_the_loop_by_not_reading_or_flood_it(tmp_path: Path) -
     run = tmp_path / "run"
     users = tmp_path / "users"
     with running_hold(run, "--secure", "--users", str(users)) as launched:
-        with session.open_session(_plain_session(launched.endpoint, users, "monitor")) as zs:
+        with session.open_session(suite.tool_config(launched.endpoint, users, "monitor")) as zs:
             stalled = [zs.declare_subscriber(k, zenoh.handlers.FifoChannel(1))
                        for k in keys.subscriptions("default", "monitor")]
             t0 = time.monotonic_ns()
